@@ -1,0 +1,572 @@
+r"""Valve and cylinder chambers: orifice flows, pressure dynamics, f_q and g_u.
+
+SI units throughout, pressures gauge (tank = 0 Pa). One cylinder is driven by
+one 4/3 proportional valve (``rig.md``, sections "Cylinders" and "Valve").
+
+Valve
+-----
+Spool lag (first order, time constant ``tau`` in s, command ``u`` in V held
+over ``dt``; exact)::
+
+    u_s(t + dt) = u_s + (u - u_s) (1 - exp(-dt / tau))
+
+Dead zone (overlapped spool; spool voltage ``u_s`` -> normalised opening
+``x`` in [-1, 1]; rig: u_lo = -0.9 V, u_hi = 1.1 V, u_max = 10 V)::
+
+    x = (u_s - u_hi) / (u_max - u_hi)      u_s > u_hi
+    x = (u_s - u_lo) / (u_max + u_lo)      u_s < u_lo
+    x = 0                                  u_lo <= u_s <= u_hi
+
+clipped to [-1, 1]. The controller's inverse maps a wanted opening back to
+a command: u = u_hi + x (u_max - u_hi) for x > 0, u_lo + x (u_max + u_lo) for
+x < 0 and the band centre (u_lo + u_hi) / 2 for x = 0.
+
+Orifice flows, with the regularised root (``dp_e`` > 0 in Pa)::
+
+    R(dp)  = dp / (dp^2 + dp_e^2)^(1/4)      ~ sign(dp) sqrt(|dp|), |dp| >> dp_e
+    R'(dp) = (dp^2 / 2 + dp_e^2) / (dp^2 + dp_e^2)^(5/4)  > 0
+
+    x >= 0:  Q_a = k_a x R(p_s - p_a),   Q_b = k_b x R(p_b - p_r)
+    x <  0:  Q_a = k_a x R(p_a - p_r),   Q_b = k_b x R(p_s - p_b)
+
+``Q_a`` is the flow INTO chamber a (cap side), ``Q_b`` the flow OUT of chamber
+b (rod side), both m^3/s; ``k_a``, ``k_b`` in m^3/(s sqrt(Pa)).
+
+Cylinder
+--------
+Stroke ``y`` in [0, stroke] m (y = 0 fully retracted), areas ``A_a``, ``A_b``
+(m^2), dead volumes ``V_a0``, ``V_b0`` (m^3), effective bulk modulus ``beta``
+(Pa), cross-piston leakage ``C_li`` (m^3/(s Pa))::
+
+    V_a = V_a0 + A_a y,         V_b = V_b0 + A_b (stroke - y)
+    dp_a/dt = beta / V_a (Q_a - A_a ydot - C_li (p_a - p_b))
+    dp_b/dt = beta / V_b (A_b ydot - Q_b + C_li (p_a - p_b))
+    f_H = A_a p_a - A_b p_b
+
+Differentiating f_H along the pressure ODEs gives exactly
+``df_H/dt = f_q + g_u`` (the paper's Eq. 5 writes f_H where it means its
+time derivative)::
+
+    f_q = -beta ydot (A_a^2 / V_a + A_b^2 / V_b)
+          - beta C_li (p_a - p_b) (A_a / V_a + A_b / V_b)
+    g_u = beta (A_a Q_a / V_a + A_b Q_b / V_b) = x G(sign x)
+    G_+ = beta (A_a k_a R(p_s - p_a) / V_a + A_b k_b R(p_b - p_r) / V_b)
+    G_- = beta (A_a k_a R(p_a - p_r) / V_a + A_b k_b R(p_s - p_b) / V_b)
+
+The paper says f_q depends on the motion only; with cross-piston leakage it
+also depends on the chamber pressures (the ``C_li`` term). The controller
+(Eq. 18) inverts g_u branch by branch: the sign of the wanted g_u is the sign
+of x, and x = g_u / G on that side.
+
+Time stepping
+-------------
+:func:`pressure_step` advances both chambers by one linearly implicit
+(Rosenbrock-Euler) step with the diagonal of the Jacobian, ``y`` and ``ydot``
+held::
+
+    p_new = p + dt rate / (1 + dt J),   J = beta / V (k |x| R'(dp_edge) + C_li) >= 0
+
+then clamps both pressures to the cavitation floor ``p_min`` (rig -0.95e5 Pa).
+``|p - p_eq|`` of a chamber filled or drained through an open edge never
+grows, for any dt; for dt below about ``sqrt(dp_e) / (0.2675 beta k |x| / V)``
+(1.9e-4 s for the rig's cap side at y = 0, full opening) it never overshoots
+the pressure it tends to either. Larger steps ring around it with shrinking
+amplitude.
+
+Layout
+------
+The scalar kernels (plain floats in, a float or a tuple of floats out, only
+the ``math`` module) are compiled with :func:`hydrocascade._jit.jit` and can be
+called from other numba code. The vectorised functions at the end take arrays
+over cylinders and the parameter tuples :class:`CylinderParams` and
+:class:`ValveParams`, and apply the same kernels element by element.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from hydrocascade._jit import jit
+
+__all__ = [
+    "G_FLOOR",
+    "CylinderParams",
+    "ValveParams",
+    "chamber_volumes",
+    "command_for_opening",
+    "dead_zone",
+    "dead_zone_inverse",
+    "equilibrium_pressure",
+    "f_q",
+    "flows",
+    "force_rate_terms",
+    "g_u",
+    "g_u_gain",
+    "g_u_inverse",
+    "hydraulic_force",
+    "invert_g_u",
+    "opening",
+    "pressure_derivatives",
+    "pressure_rates",
+    "pressure_step",
+    "regularised_root",
+    "regularised_root_slope",
+    "spool_step",
+    "step_pressures",
+    "step_spool",
+    "valve_flows",
+]
+
+#: Smallest gain G (N/s per unit opening) that :func:`g_u_inverse` divides by.
+#: A chamber at or beyond the pressure its open edge feeds from makes G <= 0;
+#: flooring it keeps x finite (it then saturates at +-1 in the wanted
+#: direction). The rig's G is of order 1e6 N/s, so the floor never acts in
+#: normal operation.
+G_FLOOR = 1e-6
+
+
+# ---------------------------------------------------------------------------
+# scalar kernels
+# ---------------------------------------------------------------------------
+
+
+@jit
+def regularised_root(dp, dp_e):
+    """Regularised orifice root R(dp) = dp / (dp^2 + dp_e^2)^(1/4).
+
+    dp, dp_e in Pa (dp_e > 0), result in sqrt(Pa). Odd in dp, smooth, and
+    ~ sign(dp) sqrt(|dp|) for |dp| >> dp_e (relative error
+    1 - (1 + (dp_e/dp)^2)^(-1/4) ~ (dp_e/dp)^2 / 4).
+    """
+    if dp == 0.0:
+        return 0.0
+    s = dp * dp + dp_e * dp_e
+    return dp / math.sqrt(math.sqrt(s))
+
+
+@jit
+def regularised_root_slope(dp, dp_e):
+    """dR/d(dp) = (dp^2/2 + dp_e^2) / (dp^2 + dp_e^2)^(5/4), in 1/sqrt(Pa); > 0.
+
+    Equals 1 / sqrt(dp_e) at dp = 0 and ~ 1 / (2 sqrt(|dp|)) for |dp| >> dp_e.
+    """
+    d2 = dp * dp
+    e2 = dp_e * dp_e
+    s = d2 + e2
+    return (0.5 * d2 + e2) / (s * math.sqrt(math.sqrt(s)))
+
+
+@jit
+def dead_zone(u_s, u_lo, u_hi, u_max):
+    """Normalised valve opening x in [-1, 1] from the spool voltage u_s (V).
+
+    x = (u_s - u_hi)/(u_max - u_hi) for u_s > u_hi, (u_s - u_lo)/(u_max + u_lo)
+    for u_s < u_lo (u_lo < 0 < u_hi < u_max), 0 in the band [u_lo, u_hi];
+    clipped to [-1, 1]. Continuous and non-decreasing; |x| = 1 at |u_s| >= u_max.
+    """
+    if u_s > u_hi:
+        x = (u_s - u_hi) / (u_max - u_hi)
+    elif u_s < u_lo:
+        x = (u_s - u_lo) / (u_max + u_lo)
+    else:
+        x = 0.0
+    if x > 1.0:
+        x = 1.0
+    elif x < -1.0:
+        x = -1.0
+    return x
+
+
+@jit
+def dead_zone_inverse(x, u_lo, u_hi, u_max):
+    """Command u (V) that opens the valve to x (the controller's dead-zone inverse).
+
+    x is clipped to [-1, 1] first; x > 0: u = u_hi + x (u_max - u_hi); x < 0:
+    u = u_lo + x (u_max + u_lo); x == 0: the band centre (u_lo + u_hi)/2.
+    u lies in [-u_max, u_max] and dead_zone(u) == x.
+    """
+    if x > 1.0:
+        x = 1.0
+    elif x < -1.0:
+        x = -1.0
+    if x > 0.0:
+        return u_hi + x * (u_max - u_hi)
+    if x < 0.0:
+        return u_lo + x * (u_max + u_lo)
+    return 0.5 * (u_lo + u_hi)
+
+
+@jit
+def spool_step(u_s, u, dt, tau):
+    """Spool voltage after dt (s) of the first-order lag with the command u (V) held.
+
+    u_s(t+dt) = u_s + (u - u_s)(1 - exp(-dt/tau)), exact for any dt >= 0;
+    tau <= 0 (no lag) gives u.
+    """
+    if tau <= 0.0:
+        return u
+    return u_s - (u - u_s) * math.expm1(-dt / tau)
+
+
+@jit
+def valve_flows(x, p_a, p_b, p_s, p_r, k_a, k_b, dp_e):
+    """Valve flows (Q_a, Q_b) in m^3/s for the opening x in [-1, 1].
+
+    x >= 0: Q_a = k_a x R(p_s - p_a), Q_b = k_b x R(p_b - p_r);
+    x <  0: Q_a = k_a x R(p_a - p_r), Q_b = k_b x R(p_s - p_b).
+    Q_a flows INTO chamber a, Q_b OUT of chamber b. Pressures in Pa,
+    k_a, k_b in m^3/(s sqrt(Pa)), dp_e in Pa.
+    """
+    if x >= 0.0:
+        q_a = k_a * x * regularised_root(p_s - p_a, dp_e)
+        q_b = k_b * x * regularised_root(p_b - p_r, dp_e)
+    else:
+        q_a = k_a * x * regularised_root(p_a - p_r, dp_e)
+        q_b = k_b * x * regularised_root(p_s - p_b, dp_e)
+    return q_a, q_b
+
+
+@jit
+def chamber_volumes(y, A_a, A_b, stroke, V_a0, V_b0):
+    """Chamber volumes (V_a, V_b) in m^3: V_a0 + A_a y, V_b0 + A_b (stroke - y).
+
+    y in m (0 = fully retracted), areas in m^2. Positive as long as the stroke
+    stays within its end stops up to the dead volumes.
+    """
+    return V_a0 + A_a * y, V_b0 + A_b * (stroke - y)
+
+
+@jit
+def pressure_rates(y, ydot, p_a, p_b, Q_a, Q_b, A_a, A_b, stroke, V_a0, V_b0, beta, C_li):
+    """Chamber pressure rates (dp_a/dt, dp_b/dt) in Pa/s.
+
+    dp_a/dt = beta/V_a (Q_a - A_a ydot - C_li (p_a - p_b))
+    dp_b/dt = beta/V_b (A_b ydot - Q_b + C_li (p_a - p_b))
+    Q_a into a, Q_b out of b (m^3/s), ydot in m/s, beta in Pa,
+    C_li in m^3/(s Pa).
+    """
+    v_a = V_a0 + A_a * y
+    v_b = V_b0 + A_b * (stroke - y)
+    q_l = C_li * (p_a - p_b)
+    return beta / v_a * (Q_a - A_a * ydot - q_l), beta / v_b * (A_b * ydot - Q_b + q_l)
+
+
+@jit
+def pressure_step(
+    y, ydot, p_a, p_b, x, dt, A_a, A_b, stroke, V_a0, V_b0, beta, C_li,
+    p_s, p_r, k_a, k_b, dp_e, p_min,
+):
+    """Chamber pressures (p_a, p_b) in Pa after dt (s), y, ydot and x held.
+
+    One linearly implicit (Rosenbrock-Euler) step with the diagonal Jacobian:
+    p_new = p + dt rate / (1 + dt J), with rate from :func:`pressure_rates`
+    and, per chamber, J = -d(rate)/dp = beta/V (k |x| R'(dp_edge) + C_li) >= 0,
+    dp_edge being the drop over the edge open for the sign of x
+    (x >= 0: p_s - p_a and p_b - p_r; x < 0: p_a - p_r and p_s - p_b).
+    Stable for any dt on the stiff valve-chamber part. Both results are then
+    clamped to the cavitation floor p_min (Pa).
+    """
+    v_a = V_a0 + A_a * y
+    v_b = V_b0 + A_b * (stroke - y)
+    if x >= 0.0:
+        d_a = p_s - p_a
+        d_b = p_b - p_r
+    else:
+        d_a = p_a - p_r
+        d_b = p_s - p_b
+    q_a = k_a * x * regularised_root(d_a, dp_e)
+    q_b = k_b * x * regularised_root(d_b, dp_e)
+    q_l = C_li * (p_a - p_b)
+    g_a = beta / v_a
+    g_b = beta / v_b
+    r_a = g_a * (q_a - A_a * ydot - q_l)
+    r_b = g_b * (A_b * ydot - q_b + q_l)
+    ax = abs(x)
+    j_a = g_a * (k_a * ax * regularised_root_slope(d_a, dp_e) + C_li)
+    j_b = g_b * (k_b * ax * regularised_root_slope(d_b, dp_e) + C_li)
+    pa_new = p_a + dt * r_a / (1.0 + dt * j_a)
+    pb_new = p_b + dt * r_b / (1.0 + dt * j_b)
+    if pa_new < p_min:
+        pa_new = p_min
+    if pb_new < p_min:
+        pb_new = p_min
+    return pa_new, pb_new
+
+
+@jit
+def hydraulic_force(p_a, p_b, A_a, A_b):
+    """Hydraulic force f_H = A_a p_a - A_b p_b in N (positive extends)."""
+    return A_a * p_a - A_b * p_b
+
+
+@jit
+def f_q(y, ydot, p_a, p_b, A_a, A_b, stroke, V_a0, V_b0, beta, C_li):
+    """Valve-independent part of df_H/dt, in N/s.
+
+    f_q = -beta ydot (A_a^2/V_a + A_b^2/V_b) - beta C_li (p_a - p_b)(A_a/V_a + A_b/V_b)
+
+    The paper's Eq. 5 writes f_H for df_H/dt and says f_q depends on the
+    motion only; with cross-piston leakage it also depends on the pressures
+    (second term).
+    """
+    v_a = V_a0 + A_a * y
+    v_b = V_b0 + A_b * (stroke - y)
+    return (-beta * ydot * (A_a * A_a / v_a + A_b * A_b / v_b)
+            - beta * C_li * (p_a - p_b) * (A_a / v_a + A_b / v_b))
+
+
+@jit
+def g_u_gain(positive, y, p_a, p_b, A_a, A_b, stroke, V_a0, V_b0, beta, p_s, p_r, k_a, k_b, dp_e):
+    """Gain G (N/s per unit opening) with g_u = x G for x on one side of zero.
+
+    positive (truthy, x >= 0): G = beta (A_a k_a R(p_s - p_a)/V_a + A_b k_b R(p_b - p_r)/V_b)
+    otherwise (x < 0):        G = beta (A_a k_a R(p_a - p_r)/V_a + A_b k_b R(p_s - p_b)/V_b)
+    G > 0 while p_r < p_a, p_b < p_s; it can drop to or below 0 when a chamber
+    reaches the pressure its open edge feeds from.
+    """
+    v_a = V_a0 + A_a * y
+    v_b = V_b0 + A_b * (stroke - y)
+    if positive:
+        r_a = regularised_root(p_s - p_a, dp_e)
+        r_b = regularised_root(p_b - p_r, dp_e)
+    else:
+        r_a = regularised_root(p_a - p_r, dp_e)
+        r_b = regularised_root(p_s - p_b, dp_e)
+    return beta * (A_a * k_a * r_a / v_a + A_b * k_b * r_b / v_b)
+
+
+@jit
+def g_u(x, y, p_a, p_b, A_a, A_b, stroke, V_a0, V_b0, beta, p_s, p_r, k_a, k_b, dp_e):
+    """Valve part of df_H/dt in N/s: g_u = x G(x >= 0) = beta (A_a Q_a/V_a + A_b Q_b/V_b).
+
+    With :func:`f_q`, df_H/dt = f_q + g_u exactly along the pressure ODEs.
+    """
+    return x * g_u_gain(x >= 0.0, y, p_a, p_b, A_a, A_b, stroke, V_a0, V_b0, beta,
+                        p_s, p_r, k_a, k_b, dp_e)
+
+
+@jit
+def g_u_inverse(g, y, p_a, p_b, A_a, A_b, stroke, V_a0, V_b0, beta, p_s, p_r, k_a, k_b, dp_e):
+    """Opening x in [-1, 1] that produces the wanted g_u = g (N/s).
+
+    The branch is the sign of g (x >= 0 iff g >= 0): x = g / max(G, G_FLOOR)
+    with G = :func:`g_u_gain` on that side, then clipped to [-1, 1]. The floor
+    (G_FLOOR = 1e-6 N/s) keeps x finite when a chamber sits at or beyond the
+    pressure its open edge feeds from (G <= 0); x then saturates in the
+    wanted direction.
+    """
+    gain = g_u_gain(g >= 0.0, y, p_a, p_b, A_a, A_b, stroke, V_a0, V_b0, beta,
+                    p_s, p_r, k_a, k_b, dp_e)
+    if not gain > G_FLOOR:  # also catches NaN
+        gain = G_FLOOR
+    x = g / gain
+    if x > 1.0:
+        x = 1.0
+    elif x < -1.0:
+        x = -1.0
+    return x
+
+
+# ---------------------------------------------------------------------------
+# vectorised API over cylinders
+# ---------------------------------------------------------------------------
+
+
+class CylinderParams(NamedTuple):
+    """Cylinder parameters, each a float64 array over cylinders, shape (n,).
+
+    A_a: cap-side piston area (m^2); A_b: rod-side annulus area (m^2);
+    stroke: stroke length (m); V_a0, V_b0: dead volumes at y = 0 / y = stroke
+    (m^3); beta: effective bulk modulus (Pa); C_li: cross-piston leakage
+    coefficient (m^3/(s Pa)); p_min: cavitation floor (Pa, gauge).
+    """
+
+    A_a: np.ndarray
+    A_b: np.ndarray
+    stroke: np.ndarray
+    V_a0: np.ndarray
+    V_b0: np.ndarray
+    beta: np.ndarray
+    C_li: np.ndarray
+    p_min: np.ndarray
+
+
+class ValveParams(NamedTuple):
+    """Valve parameters, each a float64 array over cylinders, shape (n,).
+
+    p_s, p_r: supply and return pressure (Pa, gauge); k_a, k_b: edge
+    coefficients of the A and B edges (m^3/(s sqrt(Pa))); tau_spool: spool
+    time constant (s); u_lo, u_hi: dead-zone band edges of the spool voltage
+    (V, u_lo < 0 < u_hi); u_max: full-opening voltage (V); dp_e: orifice
+    regularisation pressure (Pa).
+    """
+
+    p_s: np.ndarray
+    p_r: np.ndarray
+    k_a: np.ndarray
+    k_b: np.ndarray
+    tau_spool: np.ndarray
+    u_lo: np.ndarray
+    u_hi: np.ndarray
+    u_max: np.ndarray
+    dp_e: np.ndarray
+
+
+def _arrays(*args):
+    """Broadcast to one shape and flatten to contiguous float64 1-D arrays."""
+    arrs = np.broadcast_arrays(*[np.asarray(a, dtype=np.float64) for a in args])
+    shape = arrs[0].shape
+    return shape, [np.ascontiguousarray(a).reshape(-1) for a in arrs]
+
+
+@jit
+def _flows_loop(x, p_a, p_b, p_s, p_r, k_a, k_b, dp_e, q_a, q_b):
+    for i in range(x.shape[0]):
+        q_a[i], q_b[i] = valve_flows(x[i], p_a[i], p_b[i], p_s[i], p_r[i], k_a[i], k_b[i],
+                                     dp_e[i])
+
+
+@jit
+def _derivs_loop(y, ydot, p_a, p_b, x, A_a, A_b, stroke, V_a0, V_b0, beta, C_li,
+                 p_s, p_r, k_a, k_b, dp_e, out_a, out_b):
+    for i in range(y.shape[0]):
+        qa, qb = valve_flows(x[i], p_a[i], p_b[i], p_s[i], p_r[i], k_a[i], k_b[i], dp_e[i])
+        out_a[i], out_b[i] = pressure_rates(y[i], ydot[i], p_a[i], p_b[i], qa, qb, A_a[i],
+                                            A_b[i], stroke[i], V_a0[i], V_b0[i], beta[i],
+                                            C_li[i])
+
+
+@jit
+def _step_loop(y, ydot, p_a, p_b, x, dt, A_a, A_b, stroke, V_a0, V_b0, beta, C_li,
+               p_s, p_r, k_a, k_b, dp_e, p_min, out_a, out_b):
+    for i in range(y.shape[0]):
+        out_a[i], out_b[i] = pressure_step(y[i], ydot[i], p_a[i], p_b[i], x[i], dt[i], A_a[i],
+                                           A_b[i], stroke[i], V_a0[i], V_b0[i], beta[i],
+                                           C_li[i], p_s[i], p_r[i], k_a[i], k_b[i], dp_e[i],
+                                           p_min[i])
+
+
+@jit
+def _force_terms_loop(y, ydot, p_a, p_b, A_a, A_b, stroke, V_a0, V_b0, beta, C_li,
+                      p_s, p_r, k_a, k_b, dp_e, fq, gp, gm):
+    for i in range(y.shape[0]):
+        fq[i] = f_q(y[i], ydot[i], p_a[i], p_b[i], A_a[i], A_b[i], stroke[i], V_a0[i],
+                    V_b0[i], beta[i], C_li[i])
+        gp[i] = g_u_gain(True, y[i], p_a[i], p_b[i], A_a[i], A_b[i], stroke[i], V_a0[i],
+                         V_b0[i], beta[i], p_s[i], p_r[i], k_a[i], k_b[i], dp_e[i])
+        gm[i] = g_u_gain(False, y[i], p_a[i], p_b[i], A_a[i], A_b[i], stroke[i], V_a0[i],
+                         V_b0[i], beta[i], p_s[i], p_r[i], k_a[i], k_b[i], dp_e[i])
+
+
+@jit
+def _invert_loop(g, y, p_a, p_b, A_a, A_b, stroke, V_a0, V_b0, beta,
+                 p_s, p_r, k_a, k_b, dp_e, out):
+    for i in range(g.shape[0]):
+        out[i] = g_u_inverse(g[i], y[i], p_a[i], p_b[i], A_a[i], A_b[i], stroke[i], V_a0[i],
+                             V_b0[i], beta[i], p_s[i], p_r[i], k_a[i], k_b[i], dp_e[i])
+
+
+@jit
+def _opening_loop(u_s, u_lo, u_hi, u_max, out):
+    for i in range(u_s.shape[0]):
+        out[i] = dead_zone(u_s[i], u_lo[i], u_hi[i], u_max[i])
+
+
+@jit
+def _command_loop(x, u_lo, u_hi, u_max, out):
+    for i in range(x.shape[0]):
+        out[i] = dead_zone_inverse(x[i], u_lo[i], u_hi[i], u_max[i])
+
+
+@jit
+def _spool_loop(u_s, u, dt, tau, out):
+    for i in range(u_s.shape[0]):
+        out[i] = spool_step(u_s[i], u[i], dt[i], tau[i])
+
+
+def flows(x, p_a, p_b, valve: ValveParams):
+    """Valve flows (Q_a into a, Q_b out of b) in m^3/s, elementwise :func:`valve_flows`."""
+    shape, a = _arrays(x, p_a, p_b, valve.p_s, valve.p_r, valve.k_a, valve.k_b, valve.dp_e)
+    q_a = np.empty(a[0].size)
+    q_b = np.empty(a[0].size)
+    _flows_loop(*a, q_a, q_b)
+    return q_a.reshape(shape), q_b.reshape(shape)
+
+
+def pressure_derivatives(y, ydot, p_a, p_b, x, cyl: CylinderParams, valve: ValveParams):
+    """(dp_a/dt, dp_b/dt) in Pa/s: :func:`valve_flows` then :func:`pressure_rates`."""
+    shape, a = _arrays(y, ydot, p_a, p_b, x, cyl.A_a, cyl.A_b, cyl.stroke, cyl.V_a0,
+                       cyl.V_b0, cyl.beta, cyl.C_li, valve.p_s, valve.p_r, valve.k_a,
+                       valve.k_b, valve.dp_e)
+    out_a = np.empty(a[0].size)
+    out_b = np.empty(a[0].size)
+    _derivs_loop(*a, out_a, out_b)
+    return out_a.reshape(shape), out_b.reshape(shape)
+
+
+def step_pressures(y, ydot, p_a, p_b, x, dt, cyl: CylinderParams, valve: ValveParams):
+    """(p_a, p_b) in Pa after dt (s): elementwise :func:`pressure_step` (with the floor)."""
+    shape, a = _arrays(y, ydot, p_a, p_b, x, dt, cyl.A_a, cyl.A_b, cyl.stroke, cyl.V_a0,
+                       cyl.V_b0, cyl.beta, cyl.C_li, valve.p_s, valve.p_r, valve.k_a,
+                       valve.k_b, valve.dp_e, cyl.p_min)
+    out_a = np.empty(a[0].size)
+    out_b = np.empty(a[0].size)
+    _step_loop(*a, out_a, out_b)
+    return out_a.reshape(shape), out_b.reshape(shape)
+
+
+def force_rate_terms(y, ydot, p_a, p_b, cyl: CylinderParams, valve: ValveParams):
+    """(f_q, G_plus, G_minus) in N/s: df_H/dt = f_q + x G_plus (x >= 0) or f_q + x G_minus."""
+    shape, a = _arrays(y, ydot, p_a, p_b, cyl.A_a, cyl.A_b, cyl.stroke, cyl.V_a0, cyl.V_b0,
+                       cyl.beta, cyl.C_li, valve.p_s, valve.p_r, valve.k_a, valve.k_b,
+                       valve.dp_e)
+    n = a[0].size
+    fq, gp, gm = np.empty(n), np.empty(n), np.empty(n)
+    _force_terms_loop(*a, fq, gp, gm)
+    return fq.reshape(shape), gp.reshape(shape), gm.reshape(shape)
+
+
+def invert_g_u(g, y, p_a, p_b, cyl: CylinderParams, valve: ValveParams):
+    """Opening x in [-1, 1] giving the wanted g_u = g (N/s): elementwise :func:`g_u_inverse`."""
+    shape, a = _arrays(g, y, p_a, p_b, cyl.A_a, cyl.A_b, cyl.stroke, cyl.V_a0, cyl.V_b0,
+                       cyl.beta, valve.p_s, valve.p_r, valve.k_a, valve.k_b, valve.dp_e)
+    out = np.empty(a[0].size)
+    _invert_loop(*a, out)
+    return out.reshape(shape)
+
+
+def opening(u_s, valve: ValveParams):
+    """Normalised opening x in [-1, 1] from the spool voltage u_s (V): :func:`dead_zone`."""
+    shape, a = _arrays(u_s, valve.u_lo, valve.u_hi, valve.u_max)
+    out = np.empty(a[0].size)
+    _opening_loop(*a, out)
+    return out.reshape(shape)
+
+
+def command_for_opening(x, valve: ValveParams):
+    """Command (V) that opens the valve to x: :func:`dead_zone_inverse`."""
+    shape, a = _arrays(x, valve.u_lo, valve.u_hi, valve.u_max)
+    out = np.empty(a[0].size)
+    _command_loop(*a, out)
+    return out.reshape(shape)
+
+
+def step_spool(u_s, u, dt, valve: ValveParams):
+    """Spool voltage (V) after dt (s) with the command u (V) held: :func:`spool_step`."""
+    shape, a = _arrays(u_s, u, dt, valve.tau_spool)
+    out = np.empty(a[0].size)
+    _spool_loop(*a, out)
+    return out.reshape(shape)
+
+
+def equilibrium_pressure(force, A_a, A_b):
+    """Common chamber pressure (Pa) that balances ``force`` (N) with p_a = p_b.
+
+    p = force / (A_a - A_b): no flow across the piston, so with the valve
+    closed and the piston at rest the state is an exact equilibrium.
+    """
+    return np.asarray(force, dtype=np.float64) / (np.asarray(A_a, dtype=np.float64)
+                                                  - np.asarray(A_b, dtype=np.float64))
