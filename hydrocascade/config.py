@@ -1,0 +1,542 @@
+"""The configuration of one run: nested dataclasses, TOML in and out, dotted overrides.
+
+Every parameter of a run lives here, with its SI unit and allowed range in the
+field's metadata. The defaults are the benchmark rig of ``shared/spec/rig.md``
+("lasship-2dof") running the paper's experiment, so ``Config()`` *is* the
+default run. A run is a pure function of its ``Config``:
+
+    cfg = load_config("my.toml", overrides=["controller.gains.K_D=250"])
+    text = to_toml(cfg)              # the fully resolved configuration
+    assert load_config_text(text) == cfg
+
+Invalid input raises :class:`ConfigError`, whose message names the dotted key,
+the value given and what is allowed (with the nearest valid key for typos).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+import tomli_w
+
+
+class ConfigError(ValueError):
+    """A configuration value, key or file that cannot be used. The message says why."""
+
+
+def _p(default, unit: str, doc: str, *, gt=None, ge=None, lt=None, le=None, choices=None,
+       integer=False):
+    """A parameter field: default, unit, one-line meaning and its allowed range."""
+    meta = {"unit": unit, "doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices}
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda d=default: type(d)(d), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _sub(cls, **kw):
+    return field(default_factory=lambda: cls(**kw))
+
+
+# --------------------------------------------------------------------------- arm
+@dataclass
+class LinkConfig:
+    """A uniform link (rod inertia m L^2/12 about its centre of mass)."""
+
+    length: float = _p(0.6, "m", "pivot-to-pivot length", gt=0.0, le=10.0)
+    mass: float = _p(15.0, "kg", "mass (with payload)", gt=0.0, le=1e4)
+    com: float = _p(0.3, "m", "centre of mass along the link from its proximal joint", ge=0.0)
+
+
+@dataclass
+class Mount1Config:
+    """Cylinder 1: base pivot on the world, rod eye on link 1."""
+
+    base_distance: float = _p(0.45, "m", "base pivot distance from joint 1", gt=0.0)
+    base_angle: float = _p(-1.0108, "rad", "base pivot direction from +x", ge=-math.pi, le=math.pi)
+    eye_distance: float = _p(0.15, "m", "rod eye distance from joint 1 along link 1", gt=0.0)
+    l_min: float = _p(0.35, "m", "pin-to-pin length fully retracted (y = 0)", gt=0.0)
+
+
+@dataclass
+class Mount2Config:
+    """Cylinder 2 between link 1 and link 2: l^2 = a^2 + b^2 - 2 a b cos(q2 + offset)."""
+
+    a: float = _p(0.35, "m", "base pivot on link 1, distance back from the elbow", gt=0.0)
+    b: float = _p(0.12, "m", "rod eye on link 2, distance from the elbow", gt=0.0)
+    offset: float = _p(1.266, "rad", "offset angle in the law of cosines", ge=0.0, le=math.pi)
+    l_min: float = _p(0.2499425109704118, "m",
+                      "pin-to-pin length fully retracted; default puts full extension at q2 = 1.2",
+                      gt=0.0)
+
+
+@dataclass
+class ArmConfig:
+    """The rigid arm of rig.md (planar, vertical x-z plane, gravity -z)."""
+
+    gravity: float = _p(9.81, "m/s^2", "gravitational acceleration (acts along -z)", ge=0.0, le=100)
+    link1: LinkConfig = _sub(LinkConfig, length=0.6, mass=15.0, com=0.3)
+    link2: LinkConfig = _sub(LinkConfig, length=0.5, mass=10.0, com=0.25)
+    elbow_locked: bool = _p(True, "-", "weld joint 2 at elbow_angle (the paper's experiment)")
+    elbow_angle: float = _p(1.2, "rad", "joint 2 angle when locked / its hold reference",
+                            ge=-math.pi, le=math.pi)
+    mount1: Mount1Config = _sub(Mount1Config)
+    mount2: Mount2Config = _sub(Mount2Config)
+    model: str = _p("", "path", "MJCF file of the arm; empty: the bundled lasship-2dof model")
+
+
+# --------------------------------------------------------------------- cylinder
+@dataclass
+class CylinderConfig:
+    """Bosch Rexroth CDT3MP5/25/18/200 (both cylinders are the same part)."""
+
+    bore: float = _p(0.025, "m", "piston diameter", gt=0.0, le=1.0)
+    rod: float = _p(0.018, "m", "rod diameter (must be smaller than the bore)", gt=0.0, le=1.0)
+    stroke: float = _p(0.200, "m", "stroke", gt=0.0, le=5.0)
+    dead_volume_a: float = _p(3.0e-5, "m^3", "cap-side dead volume (ports, hose)", gt=0.0)
+    dead_volume_b: float = _p(3.0e-5, "m^3", "rod-side dead volume (ports, hose)", gt=0.0)
+    bulk_modulus: float = _p(1.0e9, "Pa", "effective bulk modulus of oil and hoses",
+                             gt=0.0, le=1e11)
+    leakage: float = _p(1.0e-13, "m^3/(s Pa)", "cross-piston leakage coefficient C_li", ge=0.0)
+    cavitation_pressure: float = _p(-0.95e5, "Pa", "floor of the chamber pressures (gauge)",
+                                    ge=-1.01325e5, le=0.0)
+
+
+@dataclass
+class ValveConfig:
+    """Bosch Rexroth 4WRE6E1-08-2X: overlapped (dead zone), asymmetric edges, spool lag."""
+
+    supply_pressure: float = _p(50e5, "Pa", "supply pressure p_s (gauge)", gt=0.0, le=1e9)
+    tank_pressure: float = _p(0.0, "Pa", "return pressure p_r (gauge), below supply", ge=-1e5)
+    k_a: float = _p(1.886e-7, "m^3/(s sqrt(Pa))", "A-edge flow coefficient (8 L/min at 5 bar)",
+                    gt=0.0)
+    k_b: float = _p(0.943e-7, "m^3/(s sqrt(Pa))", "B-edge flow coefficient (half of k_a)", gt=0.0)
+    spool_time_constant: float = _p(5e-3, "s", "first-order lag from command to spool", ge=0.0,
+                                    le=10.0)
+    deadzone_lower: float = _p(-0.9, "V", "lower edge of the overlap band", le=0.0)
+    deadzone_upper: float = _p(1.1, "V", "upper edge of the overlap band", ge=0.0)
+    command_limit: float = _p(10.0, "V", "command saturation (full opening)", gt=0.0, le=1e3)
+    dp_regularisation: float = _p(1e5, "Pa", "dp_e of the regularised orifice root", gt=0.0)
+
+
+# --------------------------------------------------------------------- friction
+@dataclass
+class FrictionSetConfig:
+    """LuGre-Dupont parameters for one direction of motion."""
+
+    sigma0: float = _p(0.5e6, "N/m", "bristle stiffness", gt=0.0)
+    sigma1: float = _p(127.2, "N s/m", "bristle damping", ge=0.0)
+    sigma2: float = _p(105.15, "N s/m", "viscous friction", ge=0.0)
+    F_c: float = _p(110.0, "N", "Coulomb friction", ge=0.0)
+    F_s: float = _p(150.0, "N", "static friction (>= F_c)", ge=0.0)
+    v_s: float = _p(0.005, "m/s", "Stribeck velocity", gt=0.0)
+    breakaway_ratio: float = _p(0.5, "-", "z_ba = breakaway_ratio * F_c / sigma0 (Dupont)",
+                                ge=0.0, lt=1.0)
+
+
+@dataclass
+class PressureFrictionConfig:
+    """Optional pressure dependence of sigma0, sigma1 and F_c (paper 2.3, 3.4).
+
+    Each scales as 1 + k (p_mean - p_ref), p_mean = (p_a + p_b)/2, floored at 0.05.
+    F_s moves with F_c by the same amount.
+    """
+
+    enabled: bool = _p(False, "-", "make sigma0, sigma1, F_c depend on chamber pressure")
+    p_ref: float = _p(24.65e5, "Pa", "mean chamber pressure at which the nominal values hold")
+    k_sigma0: float = _p(2e-7, "1/Pa", "relative change of sigma0 per Pa")
+    k_sigma1: float = _p(2e-7, "1/Pa", "relative change of sigma1 per Pa")
+    k_F_c: float = _p(2e-7, "1/Pa", "relative change of F_c per Pa")
+
+
+@dataclass
+class FrictionConfig:
+    """Friction in each cylinder: '+' set for dy/dt >= 0, '-' set for dy/dt < 0."""
+
+    enabled: bool = _p(True, "-", "friction in the plant (off: frictionless cylinders)")
+    plus: FrictionSetConfig = _sub(FrictionSetConfig, sigma1=127.2, sigma2=105.15, F_c=110.0,
+                                   F_s=150.0)
+    minus: FrictionSetConfig = _sub(FrictionSetConfig, sigma1=49.6, sigma2=125.41, F_c=90.0,
+                                    F_s=140.0)
+    pressure: PressureFrictionConfig = _sub(PressureFrictionConfig)
+
+
+# ------------------------------------------------------------------- controller
+@dataclass
+class GainsConfig:
+    """The paper's gains (section 4), equal for every joint/cylinder."""
+
+    Lambda: float = _p(40.0, "1/s", "lambda of Eq. 16", gt=0.0)
+    K_P1: float = _p(20.0, "N m/rad", "position gain of Eq. 14", ge=0.0)
+    K_D: float = _p(300.0, "N m s/rad", "s0 gain of Eq. 14", ge=0.0)
+    K_P: float = _p(300.0, "1/s", "force-tracking gain of Eq. 18", ge=0.0)
+    K_obs: float = _p(0.01, "-", "friction observer gain of Eq. 12", ge=0.0)
+    k_v: float = _p(1.0e4, "s/m", "sign smoothing m(v) = 2/pi atan(k_v v) (Eq. A1)", gt=0.0)
+
+
+@dataclass
+class OpenLoopConfig:
+    """A valve-command profile played open loop (identification work)."""
+
+    profile: str = _p("constant", "-", "shape of u(t)",
+                      choices=["constant", "steps", "sine", "chirp", "file"])
+    offset: float = _p(0.0, "V", "constant part of u")
+    amplitude: float = _p(0.0, "V", "amplitude of sine/chirp")
+    frequency: float = _p(1.0, "Hz", "sine frequency / chirp start frequency", gt=0.0)
+    frequency_end: float = _p(10.0, "Hz", "chirp end frequency (at the end of the run)", gt=0.0)
+    step_times: list = _p([], "s", "steps: times at which the command changes (ascending)")
+    step_values: list = _p([], "V", "steps: command from each step time on")
+    file: str = _p("", "path", "file: CSV with columns t [s], u_1 [V], ... (linear interpolation)")
+    cylinder: int = _p(-1, "-", "apply to this cylinder only (-1: all)", ge=-1, integer=True)
+
+
+@dataclass
+class ControllerConfig:
+    """The controller in the loop and its own model of the plant."""
+
+    kind: str = _p("cascade", "-", "cascade (the paper) or open_loop",
+                   choices=["cascade", "open_loop"])
+    rate: float = _p(1000.0, "Hz", "sample rate (zero-order hold on the valve command)", gt=0.0)
+    friction_compensation: bool = _p(True, "-", "use the friction observer (off: f_f hat = 0)")
+    fhd_derivative: str = _p("difference", "-",
+                             "df_Hd/dt in Eq. 18: backward difference over one sample, or zero",
+                             choices=["difference", "zero"])
+    deadzone_inverse: bool = _p(True, "-", "invert the valve dead zone in the command")
+    gains: GainsConfig = _sub(GainsConfig)
+    model_error: dict = _p({}, "-",
+                           "the controller's model differs from the plant: dotted plant keys "
+                           "(arm., cylinder., valve., friction.) -> values it believes")
+    open_loop: OpenLoopConfig = _sub(OpenLoopConfig)
+
+
+# ------------------------------------------------------------------- trajectory
+@dataclass
+class TrajectoryConfig:
+    """Eq. 22 on joint 1 (rest-to-rest septic: see docs/errata.md); other joints hold."""
+
+    q_start: float = _p(0.43, "rad", "joint 1 start and final angle")
+    q_end: float = _p(0.69, "rad", "joint 1 angle of the hold")
+    t_move: float = _p(6.0, "s", "end of the outward motion", gt=0.0)
+    t_hold: float = _p(12.0, "s", "end of the hold (start of the return)", gt=0.0)
+    t_return: float = _p(18.0, "s", "end of the return", gt=0.0)
+
+
+# ---------------------------------------------------------------------- sensors
+@dataclass
+class SensorConfig:
+    """What the controller measures. Defaults: ideal (exact q, qdot, p_a, p_b at samples)."""
+
+    encoder_counts: int = _p(0, "counts/rev", "incremental encoder resolution (0: ideal angle)",
+                             ge=0, integer=True)
+    velocity_filter: float = _p(0.0, "Hz", "cut-off of the filtered-difference velocity "
+                                "(0: exact velocity)", ge=0.0)
+    pressure_noise: float = _p(0.0, "Pa", "standard deviation of transducer noise", ge=0.0)
+    pressure_offset: float = _p(0.0, "Pa", "transducer offset (same sign on every transducer)")
+    pressure_range: float = _p(0.0, "Pa", "transducer full scale, readings clipped to [0, range] "
+                               "(0: unlimited; the rig's PSI-420 is 100e5)", ge=0.0)
+    delay_samples: int = _p(0, "samples", "computation delay between measurement and command",
+                            ge=0, le=100, integer=True)
+    seed: int = _p(0, "-", "seed of the sensor noise", ge=0, integer=True)
+
+
+# ------------------------------------------------------------------- simulation
+@dataclass
+class SimulationConfig:
+    """The clock: MuJoCo step, hydraulic sub-steps, duration."""
+
+    duration: float = _p(24.0, "s", "simulated time", gt=0.0, le=1e6)
+    timestep: float = _p(5e-4, "s", "MuJoCo timestep (a whole divisor of 1/controller.rate)",
+                         gt=0.0, le=0.1)
+    hydraulic_substeps: int = _p(1, "-", "pressure/spool/bristle sub-steps per MuJoCo step",
+                                 ge=1, le=1000, integer=True)
+    integrator: str = _p("implicitfast", "-", "MuJoCo integrator",
+                         choices=["Euler", "implicit", "implicitfast"])
+
+
+@dataclass
+class LoggingConfig:
+    """Which logs a run writes, and how often it samples them."""
+
+    rate: float = _p(1000.0, "Hz", "log sample rate (a whole divisor of the physics rate)",
+                     gt=0.0)
+    mcap: bool = _p(True, "-", "write run.mcap")
+    rerun: bool = _p(True, "-", "write run.rrd")
+
+
+@dataclass
+class Config:
+    """One run, fully specified."""
+
+    scenario: str = _p("paper", "-", "name of the scenario (run directory prefix)")
+    arm: ArmConfig = _sub(ArmConfig)
+    cylinder: CylinderConfig = _sub(CylinderConfig)
+    valve: ValveConfig = _sub(ValveConfig)
+    friction: FrictionConfig = _sub(FrictionConfig)
+    controller: ControllerConfig = _sub(ControllerConfig)
+    trajectory: TrajectoryConfig = _sub(TrajectoryConfig)
+    sensors: SensorConfig = _sub(SensorConfig)
+    simulation: SimulationConfig = _sub(SimulationConfig)
+    logging: LoggingConfig = _sub(LoggingConfig)
+
+
+PLANT_SECTIONS = ("arm", "cylinder", "valve", "friction")
+
+
+# ------------------------------------------------------------------ conversion
+def to_dict(obj) -> dict:
+    """Plain nested dict of a config dataclass (TOML-ready)."""
+    out = {}
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        out[f.name] = to_dict(v) if is_dataclass(v) else (list(v) if isinstance(v, list) else
+                                                          dict(v) if isinstance(v, dict) else v)
+    return out
+
+
+def to_toml(cfg: Config) -> str:
+    """The fully resolved configuration as TOML (reads back to an equal Config)."""
+    return tomli_w.dumps(to_dict(cfg))
+
+
+def _allowed(meta) -> str:
+    parts = []
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    for k, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
+        if meta.get(k) is not None:
+            parts.append(f"{sym} {meta[k]:g}")
+    return " and ".join(parts) if parts else "any finite value"
+
+
+def _coerce(key: str, value: Any, typ, meta) -> Any:
+    unit = meta.get("unit", "")
+    unit_txt = f" [{unit}]" if unit and unit not in ("-", "path") else ""
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if typ is int:
+        if isinstance(value, bool) or not (isinstance(value, int) or
+                                           (isinstance(value, float) and value.is_integer())):
+            raise ConfigError(f"{key}: expected an integer{unit_txt}, got {value!r}")
+        value = int(value)
+    elif typ is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected a number{unit_txt}, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: expected a finite number{unit_txt}, got {value!r}")
+    elif typ is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+    elif typ is list:
+        if not isinstance(value, list):
+            raise ConfigError(f"{key}: expected a list, got {value!r}")
+        for x in value:
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise ConfigError(f"{key}: expected a list of finite numbers, got {value!r}")
+        return [float(x) for x in value]
+    elif typ is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key}: expected a table, got {value!r}")
+        return dict(value)
+    if typ in (int, float):
+        bad = ((meta.get("gt") is not None and not value > meta["gt"]) or
+               (meta.get("ge") is not None and not value >= meta["ge"]) or
+               (meta.get("lt") is not None and not value < meta["lt"]) or
+               (meta.get("le") is not None and not value <= meta["le"]))
+        if bad:
+            raise ConfigError(f"{key} = {value!r}{unit_txt} is out of range: allowed "
+                              f"{_allowed(meta)}")
+    if meta.get("choices") and value not in meta["choices"]:
+        raise ConfigError(f"{key} = {value!r} is not allowed: {_allowed(meta)}")
+    return value
+
+
+def _build(cls, data: dict, prefix: str, base=None):
+    """An instance of ``cls`` from ``base`` (default: cls()) updated and checked by ``data``."""
+    base = cls() if base is None else base
+    hints = get_type_hints(cls)
+    names = {f.name: f for f in fields(cls)}
+    for k in data:
+        if k not in names:
+            guess = difflib.get_close_matches(k, list(names), n=1, cutoff=0.5)
+            hint = f"; did you mean '{prefix}{guess[0]}'?" if guess else ""
+            raise ConfigError(f"unknown key '{prefix}{k}'{hint} (valid keys in "
+                              f"{prefix.rstrip('.') or 'the top level'}: {', '.join(names)})")
+    kw = {}
+    for name, f in names.items():
+        kw[name] = getattr(base, name)
+        typ = hints[name]
+        key = prefix + name
+        if is_dataclass(typ):
+            sub = data.get(name, {})
+            if not isinstance(sub, dict):
+                raise ConfigError(f"{key}: expected a table of keys, got {sub!r}")
+            kw[name] = _build(typ, sub, key + ".", getattr(base, name))
+        elif name in data:
+            if get_origin(typ) is not None:
+                typ = get_origin(typ) or typ
+            kw[name] = _coerce(key, data[name], typ if typ in (bool, int, float, str, list, dict)
+                               else get_args(typ)[0], f.metadata)
+            if f.metadata.get("integer") and typ is int:
+                kw[name] = int(kw[name])
+    return cls(**kw)
+
+
+def _parse_value(text: str):
+    """A --set value: a TOML value if it parses as one, else a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Apply ``dotted.key=value`` strings to a nested dict (a copy)."""
+    import copy
+
+    data = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, for example "
+                              "controller.gains.K_D=250")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        parts = key.split(".")
+        if not all(parts):
+            raise ConfigError(f"--set {item!r}: malformed key {key!r}")
+        node = data
+        # controller.model_error.<dotted plant key> keeps the rest of the key whole
+        for i, p in enumerate(parts[:-1]):
+            if parts[:i + 1] == ["controller", "model_error"]:
+                node = node.setdefault("model_error", {})
+                node[".".join(parts[i + 1:])] = _parse_value(text.strip())
+                break
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {key}: {'.'.join(parts[:i + 1])} is not a table")
+        else:
+            node[parts[-1]] = _parse_value(text.strip())
+    return data
+
+
+def _check(cfg: Config) -> None:
+    """Cross-field checks that a single range cannot express."""
+    c, v, s = cfg.cylinder, cfg.valve, cfg.simulation
+    if not c.rod < c.bore:
+        raise ConfigError(f"cylinder.rod = {c.rod} m must be smaller than cylinder.bore = "
+                          f"{c.bore} m (the rod-side area would not be positive)")
+    if not v.supply_pressure > v.tank_pressure:
+        raise ConfigError(f"valve.supply_pressure = {v.supply_pressure} Pa must be above "
+                          f"valve.tank_pressure = {v.tank_pressure} Pa")
+    if not (-v.command_limit < v.deadzone_lower <= 0.0 <= v.deadzone_upper < v.command_limit):
+        raise ConfigError(
+            f"valve dead zone [{v.deadzone_lower}, {v.deadzone_upper}] V must satisfy "
+            f"-command_limit < deadzone_lower <= 0 <= deadzone_upper < command_limit "
+            f"(command_limit = {v.command_limit} V)")
+    for name in ("plus", "minus"):
+        fs = getattr(cfg.friction, name)
+        if fs.F_s < fs.F_c:
+            raise ConfigError(f"friction.{name}.F_s = {fs.F_s} N must be >= friction.{name}.F_c"
+                              f" = {fs.F_c} N")
+    t = cfg.trajectory
+    if not t.t_move <= t.t_hold <= t.t_return:
+        raise ConfigError(f"trajectory times must satisfy t_move <= t_hold <= t_return, got "
+                          f"{t.t_move}, {t.t_hold}, {t.t_return} s")
+    ctrl_period = 1.0 / cfg.controller.rate
+    for key, period in (("controller.rate", ctrl_period), ("logging.rate", 1.0 / cfg.logging.rate)):
+        ratio = period / s.timestep
+        if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+            raise ConfigError(
+                f"{key} = {1.0 / period:g} Hz: its period {period:g} s must be a whole multiple "
+                f"of simulation.timestep = {s.timestep:g} s")
+    ol = cfg.controller.open_loop
+    if len(ol.step_times) != len(ol.step_values):
+        raise ConfigError("controller.open_loop.step_times and step_values must have equal "
+                          f"lengths, got {len(ol.step_times)} and {len(ol.step_values)}")
+    if any(b < a for a, b in zip(ol.step_times, ol.step_times[1:], strict=False)):
+        raise ConfigError("controller.open_loop.step_times must be ascending")
+    if cfg.controller.kind == "open_loop" and ol.profile == "file" and not ol.file:
+        raise ConfigError("controller.open_loop.file: a CSV path is needed for profile 'file'")
+    for key, value in cfg.controller.model_error.items():
+        if key.split(".")[0] not in PLANT_SECTIONS:
+            raise ConfigError(f"controller.model_error.{key}: only plant keys (sections "
+                              f"{', '.join(PLANT_SECTIONS)}) can differ in the controller's model")
+    if cfg.controller.model_error:
+        controller_model_config(cfg)  # validates keys and values
+
+
+def config_from_dict(data: dict) -> Config:
+    """Build and validate a Config from nested dicts (unknown keys are errors)."""
+    if not isinstance(data, dict):
+        raise ConfigError("a configuration must be a table of keys")
+    cfg = _build(Config, data, "")
+    _check(cfg)
+    return cfg
+
+
+def load_config_text(text: str, overrides: list[str] | None = None, source="<string>") -> Config:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{source}: not valid TOML: {e}") from None
+    return config_from_dict(apply_overrides(data, overrides or []))
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """The defaults, updated by a TOML file (if given) and ``dotted.key=value`` overrides."""
+    if path is None:
+        return config_from_dict(apply_overrides({}, overrides or []))
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: configuration file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{p}: cannot read the configuration file ({e})") from None
+    return load_config_text(text, overrides, source=str(p))
+
+
+def controller_model_config(cfg: Config) -> Config:
+    """The configuration the controller believes: the plant with ``model_error`` applied."""
+    if not cfg.controller.model_error:
+        return cfg
+    data = to_dict(cfg)
+    data["controller"]["model_error"] = {}
+    over = [f"{k}={v!r}" if isinstance(v, str) else f"{k}={_toml_scalar(v)}"
+            for k, v in cfg.controller.model_error.items()]
+    try:
+        return config_from_dict(apply_overrides(data, over))
+    except ConfigError as e:
+        raise ConfigError(f"controller.model_error: {e}") from None
+
+
+def _toml_scalar(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return repr(v)
+
+
+def replace(cfg: Config, **changes) -> Config:
+    """dataclasses.replace at the top level (convenience)."""
+    return dataclasses.replace(cfg, **changes)
+
+
+def describe(cls=Config, prefix: str = "") -> list[tuple[str, str, str, str]]:
+    """(key, unit, allowed, meaning) for every parameter: the reference table of the docs."""
+    rows = []
+    hints = get_type_hints(cls)
+    for f in fields(cls):
+        typ = hints[f.name]
+        if is_dataclass(typ):
+            rows += describe(typ, prefix + f.name + ".")
+        else:
+            rows.append((prefix + f.name, f.metadata.get("unit", ""), _allowed(f.metadata),
+                         f.metadata.get("doc", "")))
+    return rows

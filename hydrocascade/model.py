@@ -1,0 +1,253 @@
+"""The arm in MuJoCo: build the MJCF model from the configuration, and named accessors.
+
+The bundled MJCF (``models/lasship_2dof.xml``) is edited with ``mujoco.MjSpec``
+so that masses, link lengths, pivots and end stops follow the configuration;
+locking the elbow deletes its joint and welds link 2 at ``arm.elbow_angle``
+(the paper's experiment), leaving one joint and one cylinder.
+
+Each active cylinder ``i`` is a spatial tendon ``cylinder{i}`` between the sites
+``cylinder{i}_base`` and ``cylinder{i}_eye``, driven by a motor of the same
+name. From MuJoCo (after ``mj_step1`` / ``mj_forward``):
+
+* stroke ``y = actuator_length - l_min`` (m),
+* ``dy/dt = actuator_velocity`` (m/s),
+* ``J-bar = dy/dq = actuator_moment`` (m/rad), one row per cylinder.
+
+``ArmModel`` holds the compiled ``MjModel`` and index arrays only; every run
+(plant and the controller's own copy) makes its own ``MjData``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from .config import Config, ConfigError
+
+INTEGRATORS = {
+    "Euler": mujoco.mjtIntegrator.mjINT_EULER,
+    "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
+    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+}
+
+
+def bundled_model_path() -> Path:
+    """Path of the bundled lasship-2dof MJCF."""
+    return Path(str(resources.files("hydrocascade.models").joinpath("lasship_2dof.xml")))
+
+
+def _required(spec: mujoco.MjSpec, source: str, n_cyl: int) -> None:
+    missing = []
+    for name in ("link1", "link2"):
+        if spec.body(name) is None:
+            missing.append(f"body '{name}'")
+    for name in ("shoulder", "elbow"):
+        if spec.joint(name) is None:
+            missing.append(f"joint '{name}'")
+    for i in range(1, n_cyl + 1):
+        for s in (f"cylinder{i}_base", f"cylinder{i}_eye"):
+            if spec.site(s) is None:
+                missing.append(f"site '{s}'")
+        if spec.tendon(f"cylinder{i}") is None:
+            missing.append(f"spatial tendon 'cylinder{i}'")
+        if spec.actuator(f"cylinder{i}") is None:
+            missing.append(f"motor actuator 'cylinder{i}' on tendon 'cylinder{i}'")
+    for name in ("link1", "link2"):
+        if spec.geom(name) is None:
+            missing.append(f"geom '{name}'")
+    if missing:
+        raise ConfigError(f"arm.model = {source}: the MJCF lacks what the rig needs: "
+                          + ", ".join(missing))
+
+
+def build_spec(cfg: Config) -> mujoco.MjSpec:
+    """The MjSpec of the configured arm (not yet compiled)."""
+    arm, cyl = cfg.arm, cfg.cylinder
+    path = Path(arm.model) if arm.model else bundled_model_path()
+    try:
+        spec = mujoco.MjSpec.from_file(str(path))
+    except FileNotFoundError:
+        raise ConfigError(f"arm.model = {arm.model!r}: file not found") from None
+    except Exception as e:  # mujoco raises ValueError with the parser's message
+        raise ConfigError(f"arm.model = {str(path)!r}: not a valid MJCF ({e})") from None
+    _required(spec, repr(arm.model or str(path)), 2)
+
+    spec.option.timestep = cfg.simulation.timestep
+    spec.option.integrator = INTEGRATORS[cfg.simulation.integrator]
+    spec.option.gravity = [0.0, 0.0, -arm.gravity]
+
+    for name, link in (("link1", arm.link1), ("link2", arm.link2)):
+        if not link.com <= link.length:
+            raise ConfigError(f"arm.{name}.com = {link.com} m must lie on the link "
+                              f"(<= arm.{name}.length = {link.length} m)")
+        body = spec.body(name)
+        body.mass = link.mass
+        body.ipos = [link.com, 0.0, 0.0]
+        i_c = link.mass * link.length**2 / 12.0
+        body.inertia = [1e-4 * i_c, i_c, i_c]
+        body.explicitinertial = True
+        spec.geom(name).fromto = [0.0, 0.0, 0.0, link.length, 0.0, 0.0]
+    spec.body("link2").pos = [arm.link1.length, 0.0, 0.0]
+    if spec.site("tool") is not None:
+        spec.site("tool").pos = [arm.link2.length, 0.0, 0.0]
+
+    m1, m2 = arm.mount1, arm.mount2
+    spec.site("cylinder1_base").pos = [m1.base_distance * math.cos(m1.base_angle), 0.0,
+                                       m1.base_distance * math.sin(m1.base_angle)]
+    if not m1.eye_distance <= arm.link1.length:
+        raise ConfigError(f"arm.mount1.eye_distance = {m1.eye_distance} m must lie on link 1 "
+                          f"(<= {arm.link1.length} m)")
+    spec.site("cylinder1_eye").pos = [m1.eye_distance, 0.0, 0.0]
+    if not m2.a <= arm.link1.length:
+        raise ConfigError(f"arm.mount2.a = {m2.a} m must lie on link 1 (<= {arm.link1.length} m)")
+    spec.site("cylinder2_base").pos = [arm.link1.length - m2.a, 0.0, 0.0]
+    phi = m2.offset - math.pi
+    spec.site("cylinder2_eye").pos = [m2.b * math.cos(phi), 0.0, m2.b * math.sin(phi)]
+
+    for i, l_min in ((1, m1.l_min), (2, m2.l_min)):
+        t = spec.tendon(f"cylinder{i}")
+        t.range = [l_min, l_min + cyl.stroke]
+        t.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+
+    if arm.elbow_locked:
+        th = arm.elbow_angle
+        spec.delete(spec.joint("elbow"))
+        # rotation about -y by th (wxyz): link 2 points along (cos th, 0, sin th) in link 1
+        spec.body("link2").quat = [math.cos(th / 2), 0.0, -math.sin(th / 2), 0.0]
+        spec.delete(spec.actuator("cylinder2"))
+        t2 = spec.tendon("cylinder2")
+        t2.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+        t2.rgba = [0.45, 0.5, 0.6, 1.0]  # drawn, but inert: both pivots on one rigid body
+    return spec
+
+
+@dataclass(frozen=True)
+class ArmModel:
+    """A compiled arm with the indices hydrocascade needs (no simulation state)."""
+
+    model: mujoco.MjModel
+    xml: str
+    joint_names: tuple[str, ...]
+    cylinder_names: tuple[str, ...]
+    qpos_adr: np.ndarray  # (n_joints,) int
+    dof_adr: np.ndarray  # (n_joints,) int
+    actuator_ids: np.ndarray  # (n_cyl,) int
+    l_min: np.ndarray  # (n_cyl,) m
+    stroke: float
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def n_cylinders(self) -> int:
+        return len(self.cylinder_names)
+
+    def body_names(self) -> list[str]:
+        return [self.model.body(i).name for i in range(self.model.nbody)]
+
+    def site_names(self) -> list[str]:
+        return [self.model.site(i).name for i in range(self.model.nsite)]
+
+    def cylinder_sites(self) -> list[tuple[str, str]]:
+        return [(f"{c}_base", f"{c}_eye") for c in self.cylinder_names]
+
+    # ---------------------------------------------------------------- accessors
+    def y(self, d: mujoco.MjData) -> np.ndarray:
+        """Stroke y = pin length - l_min (m); valid after mj_step1 / mj_forward."""
+        return d.actuator_length[self.actuator_ids] - self.l_min
+
+    def ydot(self, d: mujoco.MjData) -> np.ndarray:
+        """Piston velocity dy/dt (m/s)."""
+        return d.actuator_velocity[self.actuator_ids].copy()
+
+    def jbar(self, d: mujoco.MjData, out: np.ndarray | None = None) -> np.ndarray:
+        """J-bar = dy/dq, (n_cyl, n_joints) in m/rad (dense copy of the sparse moment)."""
+        out = np.zeros((self.n_cylinders, self.n_joints)) if out is None else out
+        for r, a in enumerate(self.actuator_ids):
+            out[r] = d.actuator(int(a)).moment[self.dof_adr]
+        return out
+
+
+def build_model(cfg: Config) -> ArmModel:
+    """Compile the configured arm."""
+    spec = build_spec(cfg)
+    try:
+        model = spec.compile()
+    except Exception as e:
+        raise ConfigError(f"the configured arm does not compile in MuJoCo: {e}") from None
+    joints = ("shoulder",) if cfg.arm.elbow_locked else ("shoulder", "elbow")
+    cyls = ("cylinder1",) if cfg.arm.elbow_locked else ("cylinder1", "cylinder2")
+    qpos_adr = np.array([model.joint(j).qposadr[0] for j in joints], dtype=np.int64)
+    dof_adr = np.array([model.joint(j).dofadr[0] for j in joints], dtype=np.int64)
+    act = np.array([model.actuator(c).id for c in cyls], dtype=np.int64)
+    l_min = np.array([model.tendon_range[model.tendon(c).id, 0] for c in cyls])
+    return ArmModel(model=model, xml=spec.to_xml(), joint_names=joints, cylinder_names=cyls,
+                    qpos_adr=qpos_adr, dof_adr=dof_adr, actuator_ids=act, l_min=l_min,
+                    stroke=cfg.cylinder.stroke)
+
+
+# ------------------------------------------------------- rigid-body dynamics
+class Dynamics:
+    """H(q), C(q, qdot) v and G(q) of an arm from its own MjData (controller side).
+
+    ``C(q, qdot) v`` uses the Christoffel-symbol form of C (the one for which
+    dH/dt - 2C is skew-symmetric, as the paper's proof assumes). With
+    c(w) = C(q, w) w the velocity-product torque (MuJoCo's bias minus gravity),
+    C(q, qdot) v = Gamma(qdot, v) is the symmetric bilinear form of c, so the
+    polarisation identity gives C(q, qdot) v = [c(qdot + v) - c(qdot - v)] / 4.
+    """
+
+    def __init__(self, arm: ArmModel):
+        self.arm = arm
+        self.m = arm.model
+        self.d = mujoco.MjData(self.m)
+        nv = self.m.nv
+        self._rne = np.zeros(nv)
+        self._M = np.zeros((nv, nv))
+        self._jbar = np.zeros((arm.n_cylinders, arm.n_joints))
+
+    def set_state(self, q: np.ndarray, qdot: np.ndarray) -> None:
+        """Position-dependent quantities (H, J-bar, y) at q; velocity for ydot."""
+        d, a = self.d, self.arm
+        d.qpos[a.qpos_adr] = q
+        d.qvel[:] = 0.0
+        d.qvel[a.dof_adr] = qdot
+        mujoco.mj_fwdPosition(self.m, d)
+        mujoco.mj_fwdVelocity(self.m, d)  # actuator_velocity, cvel
+
+    def _bias(self, v: np.ndarray) -> np.ndarray:
+        """C(q, v) v + G(q) at the current position."""
+        d = self.d
+        d.qvel[self.arm.dof_adr] = v
+        mujoco.mj_comVel(self.m, d)
+        mujoco.mj_rne(self.m, d, 0, self._rne)
+        return self._rne[self.arm.dof_adr].copy()
+
+    def gravity(self) -> np.ndarray:
+        return self._bias(np.zeros(self.arm.n_joints))
+
+    def coriolis_times(self, qdot: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """C(q, qdot) v (Christoffel form) by polarisation of the bias."""
+        if self.arm.n_joints == 1 or not np.any(v) and not np.any(qdot):
+            return np.zeros(self.arm.n_joints)
+        return 0.25 * (self._bias(qdot + v) - self._bias(qdot - v))
+
+    def inertia(self) -> np.ndarray:
+        mujoco.mj_fullM(self.m, self.d, self._M)
+        idx = self.arm.dof_adr
+        return self._M[np.ix_(idx, idx)].copy()
+
+    def jbar(self) -> np.ndarray:
+        return self.arm.jbar(self.d, self._jbar)
+
+    def y(self) -> np.ndarray:
+        return self.arm.y(self.d)
+
+    def ydot(self) -> np.ndarray:
+        return self.arm.ydot(self.d)

@@ -1,0 +1,1 @@
+"""MJCF models of hydrocascade (installed as the package data ``hydrocascade.models``)."""
