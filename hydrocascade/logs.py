@@ -1,0 +1,338 @@
+"""Reading hydrocascade run logs (``run.mcap``) for your own analysis.
+
+Only the plain ``mcap`` library (and numpy) is needed; no simulation code runs.
+
+Example::
+
+    from hydrocascade.logs import load_run
+
+    run = load_run("runs/paper-20250101T120000/run.mcap")
+    print(run.status, run.complete, run.joint_names, run.cylinder_names)
+    t = run.time                                   # (k,) float64 seconds
+    e = run.topics["/arm/state"]["q_error"]        # (k, n_joints), rad
+    p_a = run.topics["/cylinder/state"]["p_a"]     # (k, n_cylinders), Pa
+    V = run.topics["/controller/state"]["lyapunov_V"]  # (k,)
+    rms = (e[:, 0] ** 2).mean() ** 0.5
+
+    df = run.to_dataframe("/cylinder/state")       # needs pandas
+    df[["p_a[cylinder1]", "p_b[cylinder1]"]].plot()
+
+A complete log (closed by its writer) is read through its summary section. A
+log whose writer was killed (no summary, possibly cut mid-record) is read
+sequentially and every complete chunk is recovered; ``complete`` is then False
+and ``status`` None. Rows are aligned across topics: ``time`` holds the sample
+times present on every topic, and every array has one row per entry of
+``time``. Non-finite values (written as JSON ``null``) come back as NaN.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+__all__ = ["RunLog", "load_run", "METADATA_NAME", "STATUS_NAME"]
+
+METADATA_NAME = "hydrocascade"
+STATUS_NAME = "hydrocascade.status"
+_LIST_KEYS = ("joint_names", "cylinder_names")
+_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass
+class RunLog:
+    """One run's MCAP log, decoded into numpy arrays.
+
+    ``time``: float64 (k,) seconds from the start of the run; ``time_ns`` the
+    same as the int64 log times. ``topics``: topic -> field -> float64 array,
+    (k, n) for fields over joints or cylinders (model order, names in
+    ``joint_names`` / ``cylinder_names``), (k,) for scalars. ``metadata``: the
+    ``hydrocascade`` metadata record, with the JSON lists decoded.
+    ``status``/``reason``: from the final ``hydrocascade.status`` record
+    (``status`` None and ``complete`` False when the log was not closed).
+    ``model_xml``: the MJCF from the ``model.xml`` attachment.
+    """
+
+    path: Path
+    time: np.ndarray
+    time_ns: np.ndarray
+    topics: dict[str, dict[str, np.ndarray]]
+    metadata: dict[str, Any]
+    joint_names: list[str]
+    cylinder_names: list[str]
+    status: str | None
+    reason: str | None
+    complete: bool
+    model_xml: str | None
+    status_record: dict[str, str] = field(default_factory=dict)
+    schemas: dict[str, dict] = field(default_factory=dict)  # topic -> JSON schema
+
+    def __len__(self) -> int:
+        return int(self.time.shape[0])
+
+    def column_names(self, topic: str) -> list[str]:
+        """DataFrame column names of a topic: ``q[shoulder]``, ..., ``lyapunov_V``."""
+        return [name for name, _ in self._columns(topic)]
+
+    def _columns(self, topic: str) -> list[tuple[str, np.ndarray]]:
+        if topic not in self.topics:
+            raise KeyError(f"no topic {topic!r} in {self.path} (has {sorted(self.topics)})")
+        from .recorders.base import JOINT_FIELDS
+
+        cols: list[tuple[str, np.ndarray]] = []
+        nj, nc = len(self.joint_names), len(self.cylinder_names)
+        for name, arr in self.topics[topic].items():
+            if arr.ndim == 1:
+                cols.append((name, arr))
+                continue
+            n = arr.shape[1]
+            if name in JOINT_FIELDS and n == nj:
+                labels = self.joint_names
+            elif name not in JOINT_FIELDS and n == nc:
+                labels = self.cylinder_names
+            elif n == nj:
+                labels = self.joint_names
+            else:
+                labels = [str(i) for i in range(n)]
+            cols.extend((f"{name}[{label}]", arr[:, i]) for i, label in enumerate(labels))
+        return cols
+
+    def to_dataframe(self, topic: str):
+        """A pandas DataFrame of one topic, indexed by ``time`` (s).
+
+        Columns ``field[name]`` for arrays (``q[shoulder]``, ``p_a[cylinder1]``)
+        and ``field`` for scalars. Raises ImportError when pandas is missing.
+        """
+        try:
+            import pandas as pd
+        except ImportError as exc:
+            raise ImportError(
+                "RunLog.to_dataframe needs pandas, which is not installed "
+                "(pip install pandas); the same data is in RunLog.topics as numpy arrays"
+            ) from exc
+        cols = self._columns(topic)
+        return pd.DataFrame({name: arr for name, arr in cols},
+                            index=pd.Index(self.time, name="time"))
+
+
+def load_run(path: str | os.PathLike, topics: list[str] | None = None) -> RunLog:
+    """Reads a ``run.mcap`` (complete or truncated) into a :class:`RunLog`.
+
+    ``topics``: only these topics (default: all). Raises FileNotFoundError for
+    a missing file and ValueError for a file that is not an MCAP log.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no MCAP log at {path}")
+    data = _read_records(path, set(topics) if topics is not None else None)
+    return _assemble(path, data)
+
+
+# -- reading -------------------------------------------------------------------
+
+class _Collected:
+    def __init__(self) -> None:
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.messages: dict[int, tuple[list[int], list[bytes]]] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.attachments: dict[str, bytes] = {}
+        self.summary_ok = False
+
+    def add_message(self, msg: Message) -> None:
+        times, payloads = self.messages.setdefault(msg.channel_id, ([], []))
+        times.append(msg.log_time)
+        payloads.append(msg.data)
+
+
+def _read_records(path: Path, wanted: set[str] | None) -> _Collected:
+    with open(path, "rb") as f:
+        try:
+            return _read_with_summary(f, wanted)
+        except Exception:  # noqa: BLE001 - any failure: no usable summary, read linearly
+            f.seek(0)
+            return _read_stream(f, os.path.getsize(path), wanted)
+
+
+def _read_with_summary(f: io.BufferedReader, wanted: set[str] | None) -> _Collected:
+    f.seek(-len(_MAGIC), io.SEEK_END)
+    if f.read(len(_MAGIC)) != _MAGIC:
+        raise ValueError("no closing magic: the writer did not finish the file")
+    f.seek(0)
+    reader = make_reader(f)
+    summary = reader.get_summary()
+    if summary is None:
+        raise ValueError("no summary section")
+    out = _Collected()
+    out.summary_ok = True
+    out.schemas = dict(summary.schemas)
+    out.channels = dict(summary.channels)
+    for m in reader.iter_metadata():
+        out.metadata[m.name] = dict(m.metadata)
+    for a in reader.iter_attachments():
+        out.attachments[a.name] = bytes(a.data)
+    topics = None if wanted is None else list(wanted)
+    for _schema, _channel, msg in reader.iter_messages(topics=topics, log_time_order=False):
+        out.add_message(msg)
+    return out
+
+
+def _read_stream(f: io.BufferedReader, size: int, wanted: set[str] | None) -> _Collected:
+    out = _Collected()
+    reader = StreamReader(f, emit_chunks=True, record_size_limit=max(size, 1))
+    records = reader.records
+    try:
+        first = next(records)
+    except Exception as exc:  # noqa: BLE001
+        raise ValueError(f"{f.name} is not an MCAP log ({exc})") from exc
+    del first  # the Header
+
+    def keep(msg: Message) -> bool:
+        if wanted is None:
+            return True
+        ch = out.channels.get(msg.channel_id)
+        return ch is not None and ch.topic in wanted
+
+    while True:
+        try:
+            rec = next(records)
+        except StopIteration:
+            break
+        except Exception:  # noqa: BLE001 - cut mid-record: everything before it is kept
+            break
+        if isinstance(rec, Chunk):
+            try:
+                inner = breakup_chunk(rec, validate_crc=True)
+            except Exception:  # noqa: BLE001 - the partial last chunk
+                break
+            for r in inner:
+                if isinstance(r, Message):
+                    if keep(r):
+                        out.add_message(r)
+                elif isinstance(r, Channel):
+                    out.channels[r.id] = r
+                elif isinstance(r, Schema):
+                    out.schemas[r.id] = r
+        elif isinstance(rec, Message):  # unchunked files
+            if keep(rec):
+                out.add_message(rec)
+        elif isinstance(rec, Channel):
+            out.channels[rec.id] = rec
+        elif isinstance(rec, Schema):
+            out.schemas[rec.id] = rec
+        elif isinstance(rec, Metadata):
+            out.metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Attachment):
+            out.attachments[rec.name] = bytes(rec.data)
+    return out
+
+
+# -- assembling ------------------------------------------------------------------
+
+def _decode_metadata(record: dict[str, str]) -> dict[str, Any]:
+    meta: dict[str, Any] = dict(record)
+    for key in _LIST_KEYS:
+        if key in meta:
+            try:
+                meta[key] = orjson.loads(meta[key])
+            except orjson.JSONDecodeError:
+                pass
+    if "log_rate_hz" in meta:
+        try:
+            meta["log_rate_hz"] = float(meta["log_rate_hz"])
+        except ValueError:
+            pass
+    return meta
+
+
+def _field_array(values: list, n_hint: int | None) -> np.ndarray:
+    if not values:
+        return np.empty((0,) if not n_hint else (0, n_hint), dtype=np.float64)
+    # None (JSON null, a non-finite value) becomes NaN
+    return np.array(values, dtype=np.float64)
+
+
+def _assemble(path: Path, c: _Collected) -> RunLog:
+    meta = _decode_metadata(c.metadata.get(METADATA_NAME, {}))
+    joint_names = list(meta.get("joint_names", []) or [])
+    cylinder_names = list(meta.get("cylinder_names", []) or [])
+    status_record = c.metadata.get(STATUS_NAME)
+    complete = status_record is not None
+
+    per_topic: dict[str, tuple[np.ndarray, list[dict]]] = {}
+    schemas: dict[str, dict] = {}
+    for cid, (times, payloads) in c.messages.items():
+        ch = c.channels.get(cid)
+        if ch is None:
+            continue
+        if ch.message_encoding != "json":
+            continue
+        t = np.asarray(times, dtype=np.int64)
+        docs = [orjson.loads(p) for p in payloads]
+        if t.size > 1 and np.any(np.diff(t) < 0):
+            order = np.argsort(t, kind="stable")
+            t = t[order]
+            docs = [docs[i] for i in order]
+        per_topic[ch.topic] = (t, docs)
+        schema = c.schemas.get(ch.schema_id)
+        if schema is not None and schema.encoding == "jsonschema":
+            try:
+                schemas[ch.topic] = orjson.loads(schema.data)
+            except orjson.JSONDecodeError:
+                pass
+    for ch in c.channels.values():  # channels without any (recovered) message
+        if ch.topic not in per_topic and ch.message_encoding == "json":
+            per_topic[ch.topic] = (np.empty(0, dtype=np.int64), [])
+            schema = c.schemas.get(ch.schema_id)
+            if schema is not None and schema.encoding == "jsonschema":
+                schemas[ch.topic] = orjson.loads(schema.data)
+
+    # align rows: the sample times present on every topic
+    if per_topic:
+        time_lists = [t for t, _ in per_topic.values()]
+        common = time_lists[0]
+        if not all(t.shape == common.shape and np.array_equal(t, common) for t in time_lists):
+            for t in time_lists[1:]:
+                common = np.intersect1d(common, t, assume_unique=True)
+    else:
+        common = np.empty(0, dtype=np.int64)
+
+    topics: dict[str, dict[str, np.ndarray]] = {}
+    for topic, (t, docs) in per_topic.items():
+        if t.shape != common.shape or not np.array_equal(t, common):
+            keep = np.isin(t, common)
+            docs = [d for d, k in zip(docs, keep) if k]
+        props = schemas.get(topic, {}).get("properties", {})
+        names = list(props)
+        for d in docs[:1]:
+            names += [k for k in d if k not in props]
+        fields: dict[str, np.ndarray] = {}
+        for name in names:
+            hint = props.get(name, {}).get("maxItems")
+            fields[name] = _field_array([d.get(name) for d in docs], hint)
+        topics[topic] = fields
+
+    model = c.attachments.get("model.xml")
+    return RunLog(
+        path=path,
+        time=common.astype(np.float64) / 1e9,
+        time_ns=common,
+        topics=topics,
+        metadata=meta,
+        joint_names=[str(n) for n in joint_names],
+        cylinder_names=[str(n) for n in cylinder_names],
+        status=status_record.get("status") if complete else None,
+        reason=status_record.get("reason") if complete else None,
+        complete=complete,
+        model_xml=model.decode("utf-8") if model is not None else None,
+        status_record=dict(status_record) if complete else {},
+        schemas=schemas,
+    )
