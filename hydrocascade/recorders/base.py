@@ -106,6 +106,13 @@ class LogBlock:
     def __len__(self) -> int:
         return int(self.time_ns.shape[0])
 
+    def copy(self) -> LogBlock:
+        """A deep copy (the simulation reuses its buffers after each block)."""
+        return LogBlock(
+            time_ns=self.time_ns.copy(),
+            topics={t: {f: a.copy() for f, a in fs.items()} for t, fs in self.topics.items()},
+            poses={k: v.copy() for k, v in self.poses.items()})
+
 
 class Recorder(Protocol):
     """A sink for one run. ``close`` must be safe to call on every exit path, once."""

@@ -1,0 +1,195 @@
+"""The per-step plant update of the hydraulic cylinders: valve -> pressures -> forces.
+
+Every MuJoCo step the loop reads y and dy/dt of each cylinder and calls
+:meth:`Actuators.step`, which advances, over the step dt with y and dy/dt held:
+
+1. the spool u_s toward the held command u (first-order lag, exact),
+2. the opening x = dead_zone(u_s) (the overlap belongs to the spool),
+3. the chamber pressures p_a, p_b (linearly implicit Euler, cavitation floor),
+4. the bristle state z of LuGre-Dupont friction (exact exponential),
+
+and returns the load force f_L = f_H - f_f (paper Eq. 3) that MuJoCo applies
+along the cylinder's tendon during the step.
+
+Ordering: the states are advanced first and the *updated* f_H and f_f act
+over the step. With MuJoCo's semi-implicit Euler this makes the coupling of
+the oil spring (and the bristle spring) with the arm symplectic-Euler, which
+is stable for omega dt < 2; applying the old forces instead is explicit Euler
+and unstable at any dt.
+
+The kernel is compiled by numba; all equations come from
+:mod:`hydrocascade.friction` and :mod:`hydrocascade.hydraulics`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import friction as fr
+from . import hydraulics as hy
+from ._jit import jit
+from .config import Config
+
+# columns of the per-cylinder parameter table
+(A_A, A_B, STROKE, V_A0, V_B0, BETA, C_LI, P_MIN,
+ P_S, P_R, K_A, K_B, TAU, U_LO, U_HI, U_MAX, DP_E) = range(17)
+N_CYL_PARAMS = 17
+# friction table (2 directions, n, 7)
+S0, S1, S2, FC, FS, VS, ZBA = range(7)
+# pressure-dependence vector
+PD_ON, PD_REF, PD_K0, PD_K1, PD_KC = range(5)
+# per-cylinder outputs
+OUT_FH, OUT_FF, OUT_X, OUT_FL = range(4)
+
+
+def cylinder_table(cfg: Config, n: int) -> np.ndarray:
+    """(n, 17) table of cylinder and valve parameters, SI (columns A_A ... DP_E)."""
+    c, v = cfg.cylinder, cfg.valve
+    A_a = math.pi / 4.0 * c.bore**2
+    A_b = A_a - math.pi / 4.0 * c.rod**2
+    row = np.zeros(N_CYL_PARAMS)
+    row[[A_A, A_B, STROKE, V_A0, V_B0, BETA, C_LI, P_MIN]] = (
+        A_a, A_b, c.stroke, c.dead_volume_a, c.dead_volume_b, c.bulk_modulus, c.leakage,
+        c.cavitation_pressure)
+    row[[P_S, P_R, K_A, K_B, TAU, U_LO, U_HI, U_MAX, DP_E]] = (
+        v.supply_pressure, v.tank_pressure, v.k_a, v.k_b, v.spool_time_constant,
+        v.deadzone_lower, v.deadzone_upper, v.command_limit, v.dp_regularisation)
+    return np.tile(row, (n, 1))
+
+
+def friction_table(cfg: Config, n: int) -> np.ndarray:
+    """(2, n, 7) LuGre-Dupont parameters: [0] the '+' set (dy/dt >= 0), [1] the '-' set."""
+    out = np.zeros((2, n, 7))
+    for k, s in enumerate((cfg.friction.plus, cfg.friction.minus)):
+        out[k, :, :] = (s.sigma0, s.sigma1, s.sigma2, s.F_c, s.F_s, s.v_s,
+                        s.breakaway_ratio * s.F_c / s.sigma0)
+    return out
+
+
+def pressure_table(cfg: Config) -> np.ndarray:
+    p = cfg.friction.pressure
+    return np.array([1.0 if p.enabled else 0.0, p.p_ref, p.k_sigma0, p.k_sigma1, p.k_F_c])
+
+
+@jit
+def direction_params(fric, pdep, i, v, p_a, p_b):
+    """The friction parameters of cylinder i for velocity v (and chamber pressures)."""
+    d = 0 if v >= 0.0 else 1
+    s0 = fric[d, i, S0]
+    s1 = fric[d, i, S1]
+    s2 = fric[d, i, S2]
+    fc = fric[d, i, FC]
+    fs = fric[d, i, FS]
+    if pdep[PD_ON] > 0.5:
+        pm = 0.5 * (p_a + p_b)
+        s0 = s0 * fr.pressure_scale(pm, pdep[PD_REF], pdep[PD_K0])
+        s1 = s1 * fr.pressure_scale(pm, pdep[PD_REF], pdep[PD_K1])
+        fc_new = fc * fr.pressure_scale(pm, pdep[PD_REF], pdep[PD_KC])
+        fs = fs + (fc_new - fc)
+        fc = fc_new
+    return s0, s1, s2, fc, fs, fric[d, i, VS], fric[d, i, ZBA]
+
+
+@jit
+def plant_step(y, ydot, u, dt, nsub, p_a, p_b, u_s, z, cyl, fric, pdep, friction_on, out):
+    """Advance every cylinder's p_a, p_b, u_s, z (in place) over dt; forces into ``out``.
+
+    y, ydot, u: (n,) stroke (m), velocity (m/s) and held valve command (V).
+    out: (n, 4) columns f_H, f_f, opening x, f_L = f_H - f_f (N, N, 1, N).
+    """
+    n = y.shape[0]
+    h = dt / nsub
+    for i in range(n):
+        v = ydot[i]
+        yi = min(max(y[i], 0.0), cyl[i, STROKE])
+        s0, s1, s2, fc, fs, vs, zba = direction_params(fric, pdep, i, v, p_a[i], p_b[i])
+        pa = p_a[i]
+        pb = p_b[i]
+        us = u_s[i]
+        z0 = z[i]
+        zi = z0
+        x = 0.0
+        for k in range(nsub):
+            us = hy.spool_step(us, u[i], h, cyl[i, TAU])
+            x = hy.dead_zone(us, cyl[i, U_LO], cyl[i, U_HI], cyl[i, U_MAX])
+            yk = min(max(yi + v * (k * h), 0.0), cyl[i, STROKE])
+            pa, pb = hy.pressure_step(yk, v, pa, pb, x, h, cyl[i, A_A], cyl[i, A_B],
+                                      cyl[i, STROKE], cyl[i, V_A0], cyl[i, V_B0], cyl[i, BETA],
+                                      cyl[i, C_LI], cyl[i, P_S], cyl[i, P_R], cyl[i, K_A],
+                                      cyl[i, K_B], cyl[i, DP_E], cyl[i, P_MIN])
+            if friction_on:
+                zi = fr.bristle_step(zi, v, v, abs(v), h, s0, fr.g_ss(v, fc, fs, vs), zba)
+        p_a[i] = pa
+        p_b[i] = pb
+        u_s[i] = us
+        f_h = hy.hydraulic_force(pa, pb, cyl[i, A_A], cyl[i, A_B])
+        f_f = 0.0
+        if friction_on:
+            z[i] = zi
+            # Eq. 6 with the step-mean dz/dt
+            f_f = s0 * zi + s1 * (zi - z0) / dt + s2 * v
+        out[i, OUT_FH] = f_h
+        out[i, OUT_FF] = f_f
+        out[i, OUT_X] = x
+        out[i, OUT_FL] = f_h - f_f
+
+
+class Actuators:
+    """The hydraulic plant of all active cylinders: its state and its per-step update.
+
+    State (arrays over cylinders, SI): ``p_a``, ``p_b`` (Pa), ``u_s`` (V), ``z`` (m).
+    """
+
+    def __init__(self, cfg: Config, n: int):
+        self.n = n
+        self.cyl = cylinder_table(cfg, n)
+        self.fric = friction_table(cfg, n)
+        self.pdep = pressure_table(cfg)
+        self.friction_on = bool(cfg.friction.enabled)
+        self.nsub = int(cfg.simulation.hydraulic_substeps)
+        self.p_a = np.zeros(n)
+        self.p_b = np.zeros(n)
+        self.u_s = np.zeros(n)
+        self.z = np.zeros(n)
+        self.out = np.zeros((n, 4))
+
+    @property
+    def A_a(self) -> np.ndarray:
+        return self.cyl[:, A_A]
+
+    @property
+    def A_b(self) -> np.ndarray:
+        return self.cyl[:, A_B]
+
+    def set_state(self, p_a, p_b, u_s=0.0, z=0.0) -> None:
+        self.p_a[:] = p_a
+        self.p_b[:] = p_b
+        self.u_s[:] = u_s
+        self.z[:] = z
+        self.out[:, OUT_FH] = self.A_a * self.p_a - self.A_b * self.p_b
+        self.out[:, OUT_FF] = 0.0
+        self.out[:, OUT_X] = 0.0
+        self.out[:, OUT_FL] = self.out[:, OUT_FH]
+
+    def step(self, y, ydot, u, dt) -> np.ndarray:
+        """Advance over dt; returns the (n,) load forces f_L to apply (a view of ``out``)."""
+        plant_step(y, ydot, u, dt, self.nsub, self.p_a, self.p_b, self.u_s, self.z, self.cyl,
+                   self.fric, self.pdep, self.friction_on, self.out)
+        return self.out[:, OUT_FL]
+
+    def equilibrium_pressures(self, force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Chamber pressures that hold ``force`` with the valve closed and no leakage flow.
+
+        Equal pressures p = f / (A_a - A_b) (rig.md) where that lies above the
+        cavitation floor and below supply; otherwise the rod side is set to half
+        supply and the cap side balances the force (leakage then drifts slowly).
+        """
+        A_a, A_b = self.A_a, self.A_b
+        p = force / (A_a - A_b)
+        p_min, p_s = self.cyl[:, P_MIN], self.cyl[:, P_S]
+        ok = (p > p_min) & (p < p_s)
+        p_b = np.where(ok, p, 0.5 * p_s)
+        p_a = np.where(ok, p, (force + A_b * p_b) / A_a)
+        return np.clip(p_a, p_min, p_s), np.clip(p_b, p_min, p_s)

@@ -1,0 +1,143 @@
+"""Run metrics, computed block by block (memory flat in run length).
+
+The same :class:`MetricsAccumulator` runs inside the simulation (for
+``summary.json``) and over MCAP logs (``hydrocascade analyze``), so the two
+agree by construction. Metrics (SI units):
+
+* ``joints.<name>``: ``rms_error``, ``max_abs_error`` of q - q_d over the run, and per
+  phase of the trajectory (motion, hold, return, rest): ``phases.<phase>.rms_error``,
+  ``.max_abs_error``; ``steady_state_error``: mean of q - q_d over the last second of each
+  hold (hold, rest);
+* ``cylinders.<name>``: peak and lowest chamber pressures, valve saturation time,
+  dead-zone dwell time (spool inside the overlap, opening 0), RMS and max of the friction
+  estimate error f_f hat - f_f;
+* ``lyapunov``: max, final, and mean over the last second of V (Eq. A11).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .recorders.base import LogBlock
+
+STEADY_WINDOW = 1.0  # s at the end of each hold
+
+
+class MetricsAccumulator:
+    """Streaming metrics over the blocks of one run."""
+
+    def __init__(self, phases: list[tuple[str, float, float]], joint_names: list[str],
+                 cylinder_names: list[str], command_limit: float, duration: float | None = None):
+        self.phases = phases
+        self.joints = list(joint_names)
+        self.cyls = list(cylinder_names)
+        self.u_max = command_limit
+        self.duration = duration
+        nj, nc = len(self.joints), len(self.cyls)
+        self.n = 0
+        self.sq = np.zeros(nj)
+        self.maxabs = np.zeros(nj)
+        self.ph_n = np.zeros(len(phases))
+        self.ph_sq = np.zeros((len(phases), nj))
+        self.ph_max = np.zeros((len(phases), nj))
+        # steady state: a trailing window per hold, kept as (t, e) rows of the last second
+        self._tail: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {
+            name: [] for name, *_ in phases if name in ("hold", "rest")}
+        self.p_max = np.full((2, nc), -np.inf)
+        self.p_min = np.full((2, nc), np.inf)
+        self.sat = np.zeros(nc)
+        self.dwell = np.zeros(nc)
+        self.ff_sq = np.zeros(nc)
+        self.ff_max = np.zeros(nc)
+        self.V_max = 0.0
+        self.V_last = 0.0
+        self._V_tail: list[tuple[np.ndarray, np.ndarray]] = []
+        self.dt = None
+        self.t_last = 0.0
+
+    def update(self, block: LogBlock) -> None:
+        k = len(block)
+        if k == 0:
+            return
+        t = block.time_ns * 1e-9
+        if self.dt is None:
+            self.dt = float(t[1] - t[0]) if k > 1 else 0.0
+        elif k > 1 and self.dt == 0.0:
+            self.dt = float(t[1] - t[0])
+        e = block.topics["/arm/state"]["q_error"]
+        self.n += k
+        self.sq += np.sum(e * e, axis=0)
+        np.maximum(self.maxabs, np.max(np.abs(e), axis=0), out=self.maxabs)
+        for i, (name, t0, t1) in enumerate(self.phases):
+            sel = (t >= t0) & (t < t1)
+            if np.any(sel):
+                es = e[sel]
+                self.ph_n[i] += es.shape[0]
+                self.ph_sq[i] += np.sum(es * es, axis=0)
+                np.maximum(self.ph_max[i], np.max(np.abs(es), axis=0), out=self.ph_max[i])
+                if name in self._tail:
+                    self._tail[name].append((t[sel], es.copy()))
+                    self._trim(self._tail[name], min(t1, t[sel][-1]))
+        cyl = block.topics["/cylinder/state"]
+        for j, f in enumerate(("p_a", "p_b")):
+            np.maximum(self.p_max[j], cyl[f].max(axis=0), out=self.p_max[j])
+            np.minimum(self.p_min[j], cyl[f].min(axis=0), out=self.p_min[j])
+        self.sat += np.sum(np.abs(cyl["valve_command"]) >= self.u_max - 1e-12, axis=0)
+        self.dwell += np.sum(cyl["opening"] == 0.0, axis=0)
+        ctl = block.topics["/controller/state"]
+        de = ctl["f_friction_estimate"] - cyl["f_friction"]
+        self.ff_sq += np.sum(de * de, axis=0)
+        np.maximum(self.ff_max, np.max(np.abs(de), axis=0), out=self.ff_max)
+        V = ctl["lyapunov_V"]
+        self.V_max = max(self.V_max, float(np.max(V)))
+        self.V_last = float(V[-1])
+        self._V_tail.append((t, V.copy()))
+        self._trim(self._V_tail, float(t[-1]))
+        self.t_last = float(t[-1])
+
+    @staticmethod
+    def _trim(rows: list, t_end: float) -> None:
+        while rows and rows[0][0][-1] < t_end - STEADY_WINDOW:
+            rows.pop(0)
+
+    def result(self) -> dict:
+        """The metrics as a JSON-ready nested dict."""
+        dt = self.dt or 0.0
+        out: dict = {"samples": int(self.n), "duration": self.t_last + dt, "joints": {},
+                     "cylinders": {}, "lyapunov": {}}
+        for j, name in enumerate(self.joints):
+            jd = {"rms_error": _rms(self.sq[j], self.n), "max_abs_error": float(self.maxabs[j]),
+                  "phases": {}, "steady_state_error": {}}
+            for i, (ph, *_r) in enumerate(self.phases):
+                if self.ph_n[i]:
+                    jd["phases"][ph] = {"rms_error": _rms(self.ph_sq[i, j], self.ph_n[i]),
+                                        "max_abs_error": float(self.ph_max[i, j])}
+            for ph, rows in self._tail.items():
+                if rows:
+                    tt = np.concatenate([r[0] for r in rows])
+                    ee = np.concatenate([r[1][:, j] for r in rows])
+                    sel = tt >= tt[-1] - STEADY_WINDOW + 0.5 * dt
+                    jd["steady_state_error"][ph] = float(np.mean(ee[sel]))
+            out["joints"][name] = jd
+        for c, name in enumerate(self.cyls):
+            out["cylinders"][name] = {
+                "p_a_max": float(self.p_max[0, c]), "p_b_max": float(self.p_max[1, c]),
+                "p_a_min": float(self.p_min[0, c]), "p_b_min": float(self.p_min[1, c]),
+                "valve_saturation_time": float(self.sat[c] * dt),
+                "deadzone_dwell_time": float(self.dwell[c] * dt),
+                "friction_estimate_rms_error": _rms(self.ff_sq[c], self.n),
+                "friction_estimate_max_error": float(self.ff_max[c]),
+            }
+        if self._V_tail:
+            Vt = np.concatenate([r[1] for r in self._V_tail])
+            tt = np.concatenate([r[0] for r in self._V_tail])
+            sel = tt >= tt[-1] - STEADY_WINDOW + 0.5 * dt
+            out["lyapunov"] = {"max": self.V_max, "final": self.V_last,
+                               "final_second_mean": float(np.mean(Vt[sel]))}
+        return out
+
+
+def _rms(sq: float, n: float) -> float:
+    return float(math.sqrt(sq / n)) if n else float("nan")

@@ -1,0 +1,375 @@
+"""The loop and its clock: MuJoCo <- forces <- pressures <- valve <- controller <- sensors.
+
+One physics step of length dt (``simulation.timestep``):
+
+1. ``mj_step1``: positions and velocities of the arm at t; MuJoCo computes the
+   cylinder lengths, velocities and moment arms (y, dy/dt, J-bar);
+2. at a controller sample (every ``1 / (controller.rate dt)`` steps) the sensors
+   measure q, qdot, p_a, p_b and the controller computes the valve command u, held
+   until the next sample (zero-order hold);
+3. at a log sample the state at t goes into the columnar log buffer;
+4. the actuators advance spool, pressures and friction over [t, t + dt] and write the
+   load force f_L = f_H - f_f into ``ctrl``;
+5. ``mj_step2`` integrates the arm to t + dt.
+
+No MuJoCo callback is installed (``mj_step1``/``mj_step2`` split, see
+shared/notes/platform.md), so runs can go side by side in one process. A run is a
+pure function of its configuration: ``Simulation(cfg).run()``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from . import __version__
+from .actuators import OUT_FF, OUT_X, P_MIN, P_S, STROKE, U_MAX, Actuators
+from .analysis import MetricsAccumulator
+from .config import Config, to_toml
+from .controller import CascadeController, Measurement, lyapunov, make_controller
+from .model import ArmModel, Dynamics, build_model
+from .recorders.base import JOINT_FIELDS, SCALAR_FIELDS, TOPICS, LogBlock, Recorder, RunInfo
+from .sensors import Sensors
+from .trajectory import PaperTrajectory
+
+
+class Diverged(RuntimeError):
+    """The simulation left the physical envelope (the message says how)."""
+
+
+class Interrupted(RuntimeError):
+    """The run was asked to stop (Ctrl-C, SIGTERM)."""
+
+
+@dataclass
+class RunResult:
+    """The outcome of one run."""
+
+    status: str  # "ok", "diverged" or "interrupted"
+    reason: str | None
+    metrics: dict
+    events: dict
+    t_end: float
+    wall_time: float
+    history: dict | None = None  # topic -> field -> array, and "time" (s), if kept
+    joint_names: tuple = ()
+    cylinder_names: tuple = ()
+
+
+@dataclass
+class _Envelope:
+    """Limits beyond which a run is stopped as diverged."""
+
+    p_max: float
+    y_overtravel: float = 0.005  # m beyond an end stop: "driven hard into the stop"
+    max_warnings: int = 0
+
+
+class Simulation:
+    """One run of the configured rig, controller and experiment."""
+
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+        self.arm: ArmModel = build_model(cfg)
+        arm = self.arm
+        self.m = arm.model
+        self.d = mujoco.MjData(self.m)
+        self.n_j, self.n_c = arm.n_joints, arm.n_cylinders
+        hold = () if cfg.arm.elbow_locked else (cfg.arm.elbow_angle,)
+        self.trajectory = PaperTrajectory(cfg.trajectory, hold)
+        self.actuators = Actuators(cfg, self.n_c)
+        self.controller = make_controller(cfg, self.trajectory, arm)
+        self.sensors = Sensors(cfg.sensors, 1.0 / cfg.controller.rate, self.n_j, self.n_c)
+        dt = cfg.simulation.timestep
+        self.dt = dt
+        self.ctrl_every = int(round(1.0 / (cfg.controller.rate * dt)))
+        self.log_every = int(round(1.0 / (cfg.logging.rate * dt)))
+        self.n_steps = int(round(cfg.simulation.duration / dt))
+        self.envelope = _Envelope(p_max=2.0 * cfg.valve.supply_pressure + 1e6)
+        self._truth = Dynamics(arm)  # for the equilibrium and the Lyapunov function's H
+        self._initialise()
+
+    # ------------------------------------------------------------ initial state
+    def _initialise(self) -> None:
+        """At rest on the trajectory, z = 0, spool at 0 V, chambers balancing the load."""
+        m, d, arm = self.m, self.d, self.arm
+        mujoco.mj_resetData(m, d)
+        q0 = self.trajectory.evaluate(0.0)[0]
+        d.qpos[arm.qpos_adr] = q0
+        mujoco.mj_forward(m, d)
+        self._truth.set_state(q0, np.zeros(self.n_j))
+        tau_g = self._truth.gravity()
+        J = self._truth.jbar()
+        f = np.linalg.solve(J.T, tau_g)
+        p_a, p_b = self.actuators.equilibrium_pressures(f)
+        self.actuators.set_state(p_a, p_b, 0.0, 0.0)
+        d.ctrl[arm.actuator_ids] = self.actuators.A_a * p_a - self.actuators.A_b * p_b
+        y = arm.y(d)
+        bad = (y < -1e-9) | (y > arm.stroke + 1e-9)
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            from .config import ConfigError
+            raise ConfigError(
+                f"the initial pose puts {arm.cylinder_names[i]} at y = {y[i]:.4f} m, outside "
+                f"its stroke [0, {arm.stroke}] m (trajectory.q_start / arm.elbow_angle)")
+
+    def run_info(self, scenario: str | None = None) -> RunInfo:
+        arm = self.arm
+        return RunInfo(
+            scenario=scenario or self.cfg.scenario,
+            joint_names=list(arm.joint_names), cylinder_names=list(arm.cylinder_names),
+            config_toml=to_toml(self.cfg), model_xml=arm.xml,
+            body_names=arm.body_names(), site_names=arm.site_names(),
+            cylinder_sites=arm.cylinder_sites(), version=__version__,
+            mujoco_version=mujoco.__version__,
+            created_utc=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            log_rate_hz=self.cfg.logging.rate)
+
+    # -------------------------------------------------------------------- loop
+    def run(self, recorders: Sequence[Recorder] = (), keep_history: bool = False,
+            should_stop: Callable[[], bool] | None = None,
+            progress: Callable[[float, float], None] | None = None,
+            block_size: int = 100) -> RunResult:
+        """Simulate ``simulation.duration`` seconds; hand the log to ``recorders`` in blocks.
+
+        Recorders must already be open. ``should_stop`` is polled once per block
+        (about every 0.1 s simulated at the default rates).
+        """
+        cfg, m, d, arm, act = self.cfg, self.m, self.d, self.arm, self.actuators
+        ctrl = self.controller
+        n_j, n_c = self.n_j, self.n_c
+        buf = _LogBuffer(block_size, n_j, n_c, m.nbody, m.nsite)
+        metrics = MetricsAccumulator(self.trajectory.phases(), list(arm.joint_names),
+                                     list(arm.cylinder_names), cfg.valve.command_limit)
+        history: list[LogBlock] | None = [] if keep_history else None
+        events = {"cavitation_samples": 0, "end_stop_samples": 0, "valve_saturation_samples": 0,
+                  "mujoco_warnings": 0}
+        u = np.zeros(n_c)
+        dt, ctrl_every, log_every = self.dt, self.ctrl_every, self.log_every
+        ids, qadr, vadr = arm.actuator_ids, arm.qpos_adr, arm.dof_adr
+        l_min = arm.l_min
+        sensors = self.sensors
+        gains = cfg.controller.gains
+        sigma0 = act.fric[0, :, 0]
+        is_cascade = isinstance(ctrl, CascadeController)
+        tel = ctrl.telemetry
+        env = self.envelope
+        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        act_len, act_vel, ctrl_arr = d.actuator_length, d.actuator_velocity, d.ctrl
+        status, reason = "ok", None
+        wall0 = time.perf_counter()
+        t = 0.0
+        warn0 = _warning_count(d)
+        first = True
+
+        def flush():
+            if buf.rows == 0:
+                return
+            block = buf.block()
+            for r in recorders:
+                r.write(block)
+            metrics.update(block)
+            if history is not None:
+                history.append(block.copy())
+            buf.rows = 0
+
+        try:
+            for k in range(self.n_steps):
+                step1(m, d)
+                t = d.time
+                y = act_len[ids] - l_min
+                ydot = act_vel[ids]
+                if k % ctrl_every == 0:
+                    q = d.qpos[qadr]
+                    qdot = d.qvel[vadr]
+                    meas = sensors.measure(q, qdot, act.p_a, act.p_b)
+                    if first:
+                        ctrl.reset(t, meas)
+                        first = False
+                    u[:] = ctrl.update(t, meas)
+                if k % log_every == 0:
+                    self._log_row(buf, t, y, ydot, u, meas, tel, sigma0, gains, is_cascade)
+                    if buf.rows == buf.size:
+                        _check_envelope(buf, env, arm, act)
+                        events["cavitation_samples"] += buf.count_cavitation(act.cyl[:, P_MIN])
+                        events["end_stop_samples"] += buf.count_end_stop(act.cyl[:, STROKE])
+                        events["valve_saturation_samples"] += buf.count_saturation(
+                            act.cyl[:, U_MAX])
+                        nw = _warning_count(d) - warn0
+                        if nw > env.max_warnings:
+                            raise Diverged(f"MuJoCo reported {nw} warning(s) at t = {t:.3f} s "
+                                           "(unstable or ill-posed simulation)")
+                        flush()
+                        if progress is not None:
+                            progress(t, cfg.simulation.duration)
+                        if should_stop is not None and should_stop():
+                            raise Interrupted(f"stopped at t = {t:.3f} s")
+                ctrl_arr[ids] = act.step(y, ydot, u, dt)
+                step2(m, d)
+            # final partial block
+            if buf.rows:
+                _check_envelope(buf, env, arm, act)
+                events["cavitation_samples"] += buf.count_cavitation(act.cyl[:, P_MIN])
+                events["end_stop_samples"] += buf.count_end_stop(act.cyl[:, STROKE])
+                events["valve_saturation_samples"] += buf.count_saturation(act.cyl[:, U_MAX])
+                flush()
+            t = d.time
+        except Diverged as e:
+            status, reason = "diverged", str(e)
+            buf.trim_finite()
+            flush()
+        except Interrupted as e:
+            status, reason = "interrupted", str(e)
+            flush()
+        except KeyboardInterrupt:
+            status, reason = "interrupted", f"interrupted at t = {t:.3f} s"
+            flush()
+        events["mujoco_warnings"] = _warning_count(d) - warn0
+        hist = _concat(history, arm) if history is not None else None
+        return RunResult(status=status, reason=reason, metrics=metrics.result(), events=events,
+                         t_end=float(t), wall_time=time.perf_counter() - wall0, history=hist,
+                         joint_names=arm.joint_names, cylinder_names=arm.cylinder_names)
+
+    def _log_row(self, buf, t, y, ydot, u, meas: Measurement, tel, sigma0, gains, is_cascade):
+        d, arm, act = self.d, self.arm, self.actuators
+        r = buf.rows
+        buf.time_ns[r] = int(round(t * 1e9))
+        q = d.qpos[arm.qpos_adr]
+        qdot = d.qvel[arm.dof_adr]
+        a, c, s = buf.arm, buf.cyl, buf.ctl
+        a["q"][r] = q
+        a["qdot"][r] = qdot
+        a["q_desired"][r] = tel.q_desired
+        a["qdot_desired"][r] = tel.qdot_desired
+        a["qddot_desired"][r] = tel.qddot_desired
+        e = q - tel.q_desired
+        a["q_error"][r] = e
+        a["qdot_error"][r] = qdot - tel.qdot_desired
+        s0 = (qdot - tel.qdot_desired) + self.cfg.controller.gains.Lambda * e
+        a["s0"][r] = s0
+        c["y"][r] = y
+        c["ydot"][r] = ydot
+        c["p_a"][r] = act.p_a
+        c["p_b"][r] = act.p_b
+        f_h = act.A_a * act.p_a - act.A_b * act.p_b
+        c["f_hydraulic"][r] = f_h
+        c["f_friction"][r] = act.out[:, OUT_FF]
+        c["z"][r] = act.z
+        c["valve_command"][r] = u
+        c["spool"][r] = act.u_s
+        c["opening"][r] = act.out[:, OUT_X]
+        s["f_hydraulic_desired"][r] = tel.f_hydraulic_desired
+        s["f_friction_estimate"][r] = tel.f_friction_estimate
+        s["z_estimate"][r] = tel.z_estimate
+        s["measured_q"][r] = meas.q
+        s["measured_qdot"][r] = meas.qdot
+        s["measured_p_a"][r] = meas.p_a
+        s["measured_p_b"][r] = meas.p_b
+        if is_cascade:
+            s["lyapunov_V"][r] = lyapunov(tel.inertia, s0, e, act.z - tel.z_estimate,
+                                          f_h - tel.f_hydraulic_desired, gains, sigma0)
+        else:
+            s["lyapunov_V"][r] = 0.0
+        buf.poses["body_xpos"][r] = d.xpos
+        buf.poses["body_xquat"][r] = d.xquat
+        buf.poses["site_xpos"][r] = d.site_xpos
+        buf.rows = r + 1
+
+
+def _warning_count(d) -> int:
+    return int(sum(w.number for w in d.warning))
+
+
+def _check_envelope(buf: _LogBuffer, env: _Envelope, arm: ArmModel, act: Actuators) -> None:
+    r = buf.rows
+    for topic, fields_ in (("arm", buf.arm), ("cyl", buf.cyl)):
+        for name, arr in fields_.items():
+            if not np.all(np.isfinite(arr[:r])):
+                k = int(np.argmin(np.all(np.isfinite(arr[:r].reshape(r, -1)), axis=1)))
+                raise Diverged(f"non-finite {name} at t = {buf.time_ns[k] * 1e-9:.4f} s")
+    for name in ("p_a", "p_b"):
+        p = buf.cyl[name][:r]
+        if np.any(np.abs(p) > env.p_max):
+            k = int(np.argmax(np.any(np.abs(p) > env.p_max, axis=1)))
+            raise Diverged(f"{name} = {p[k].max():.4g} Pa at t = {buf.time_ns[k] * 1e-9:.4f} s, "
+                           f"far beyond supply ({act.cyl[0, P_S]:.4g} Pa)")
+    y = buf.cyl["y"][:r]
+    over = (y < -env.y_overtravel) | (y > arm.stroke + env.y_overtravel)
+    if np.any(over):
+        k = int(np.argmax(np.any(over, axis=1)))
+        raise Diverged(f"cylinder driven {1000 * env.y_overtravel:.0f} mm or more into its end "
+                       f"stop (y = {y[k]} m) at t = {buf.time_ns[k] * 1e-9:.4f} s")
+
+
+class _LogBuffer:
+    """Preallocated columns for ``size`` log rows."""
+
+    def __init__(self, size: int, n_j: int, n_c: int, nbody: int, nsite: int):
+        self.size = size
+        self.rows = 0
+        self.time_ns = np.zeros(size, dtype=np.int64)
+
+        def cols(topic, n_for):
+            return {f: np.zeros(size) if f in SCALAR_FIELDS else
+                    np.zeros((size, n_j if f in JOINT_FIELDS else n_c)) for f in TOPICS[topic]}
+        self.arm = cols("/arm/state", None)
+        self.cyl = cols("/cylinder/state", None)
+        self.ctl = cols("/controller/state", None)
+        self.poses = {"body_xpos": np.zeros((size, nbody, 3)),
+                      "body_xquat": np.zeros((size, nbody, 4)),
+                      "site_xpos": np.zeros((size, nsite, 3))}
+
+    def block(self) -> LogBlock:
+        r = self.rows
+        return LogBlock(
+            time_ns=self.time_ns[:r],
+            topics={"/arm/state": {k: v[:r] for k, v in self.arm.items()},
+                    "/cylinder/state": {k: v[:r] for k, v in self.cyl.items()},
+                    "/controller/state": {k: v[:r] for k, v in self.ctl.items()}},
+            poses={k: v[:r] for k, v in self.poses.items()})
+
+    def trim_finite(self) -> None:
+        """Keep only the leading rows whose every value is finite (diverged runs)."""
+        r = self.rows
+        ok = np.ones(r, dtype=bool)
+        for group in (self.arm, self.cyl, self.ctl):
+            for arr in group.values():
+                ok &= np.all(np.isfinite(arr[:r].reshape(r, -1)), axis=1)
+        self.rows = int(np.argmin(ok)) if not ok.all() else r
+
+    def count_cavitation(self, p_min) -> int:
+        r = self.rows
+        return int(np.sum((self.cyl["p_a"][:r] <= p_min + 1.0) |
+                          (self.cyl["p_b"][:r] <= p_min + 1.0)))
+
+    def count_end_stop(self, stroke) -> int:
+        r = self.rows
+        y = self.cyl["y"][:r]
+        return int(np.sum((y <= 0.0) | (y >= stroke)))
+
+    def count_saturation(self, u_max) -> int:
+        r = self.rows
+        return int(np.sum(np.abs(self.cyl["valve_command"][:r]) >= u_max - 1e-12))
+
+
+def _concat(blocks: list[LogBlock], arm: ArmModel) -> dict:
+    if not blocks:
+        return {"time": np.zeros(0)}
+    out: dict = {"time": np.concatenate([b.time_ns for b in blocks]) * 1e-9}
+    for topic in TOPICS:
+        out[topic] = {f: np.concatenate([b.topics[topic][f] for b in blocks])
+                      for f in TOPICS[topic]}
+    return out
+
+
+def simulate(cfg: Config, **kw) -> RunResult:
+    """Run one configuration without recorders (library convenience)."""
+    return Simulation(cfg).run(**kw)
+
+
+__all__ = ["Simulation", "RunResult", "Diverged", "Interrupted", "simulate"]
