@@ -195,7 +195,8 @@ def test_steady_state_converges_to_stribeck_curve(speed, sgn):
         assert f == pytest.approx(f_expected, rel=1e-9, abs=1e-9), (v, dt, f, f_expected)
         assert z == pytest.approx(math.copysign(g / s0, v), rel=1e-9)
         assert zmax <= g / s0 * (1 + 1e-12)  # approached from below, no overshoot
-    assert fr.steady_state_force_scalar(v, s2, F_c, F_s, v_s) == pytest.approx(f_expected, rel=1e-14)
+    f_map = fr.steady_state_force_scalar(v, s2, F_c, F_s, v_s)
+    assert f_map == pytest.approx(f_expected, rel=1e-14)
 
 
 def test_steady_state_vectorised_both_cylinders():
@@ -540,6 +541,11 @@ def test_observer_correction_shifts_the_equilibrium():
     assert z_ba < zh < g / s0 and 0.0 < al < 1.0
     assert al * k * zh == pytest.approx(v - c, rel=1e-9)
     assert fh == pytest.approx(s0 * zh + s2 * v, rel=1e-9)
+    # one huge step from rest lands on that equilibrium (frozen alpha = 0 would run to
+    # z = (v - c) dt; the exact flow stops at z*)
+    for z0 in (0.0, -2e-4, 1.5e-4):
+        z1, _ = fr.observer_step(z0, v, c, 100.0, *pars, k_v)
+        assert z1 == pytest.approx(zh, rel=1e-12), z0
     # drive opposite to v: no equilibrium, z_hat integrates the drive exactly (alpha == 0)
     c = 3.0 * v
     zh, fh = fr.observer_step(-1e-5, v, c, 1e-3, *pars, k_v)
