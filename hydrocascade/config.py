@@ -132,7 +132,7 @@ class FrictionSetConfig:
     sigma0: float = _p(0.5e6, "N/m", "bristle stiffness", gt=0.0)
     sigma1: float = _p(127.2, "N s/m", "bristle damping", ge=0.0)
     sigma2: float = _p(105.15, "N s/m", "viscous friction", ge=0.0)
-    F_c: float = _p(110.0, "N", "Coulomb friction", ge=0.0)
+    F_c: float = _p(110.0, "N", "Coulomb friction", gt=0.0)
     F_s: float = _p(150.0, "N", "static friction (>= F_c)", ge=0.0)
     v_s: float = _p(0.005, "m/s", "Stribeck velocity", gt=0.0)
     breakaway_ratio: float = _p(0.5, "-", "z_ba = breakaway_ratio * F_c / sigma0 (Dupont)",

@@ -154,7 +154,8 @@ class CascadeController:
                               f"has {self.n_joints} joints and {n} cylinders")
         self.g = cfg.controller.gains
         self.T = 1.0 / cfg.controller.rate
-        self.compensate = bool(cfg.controller.friction_compensation)
+        # nothing to compensate in a model without friction
+        self.compensate = bool(cfg.controller.friction_compensation and believed.friction.enabled)
         self.use_rate = cfg.controller.fhd_derivative == "difference"
         self.deadzone_inverse = bool(cfg.controller.deadzone_inverse)
         self.traj = trajectory
