@@ -1,0 +1,429 @@
+"""rerun recording (``run.rrd``) as specified in ``shared/spec/contract.md``.
+
+What the recording holds (application id ``hydrocascade``, timeline
+``sim_time``, a duration):
+
+* ``/world``: the arm's geometry from the MJCF, z up. Each body's geoms are
+  static children ``/world/<body>/<geom>`` (capsules, cylinders, boxes,
+  planes, spheres, ellipsoids as rerun primitives, in the geom's frame); the
+  body transform ``/world/<body>`` is logged over time from the poses. Geoms of
+  MuJoCo's world body are static under ``/world/fixed/<geom>``. Each cylinder is
+  drawn between its pivot sites: ``/world/cylinders/<cyl>/barrel`` (from the
+  base pivot), ``.../rod`` (from the rod eye) and ``.../pivots``. The 3D data is
+  downsampled to ``geometry_rate_hz`` (50 Hz by default).
+* a time series per field element at the full log rate:
+  ``/<topic>/<field>/<joint or cylinder name>`` (for example
+  ``/arm/state/q/shoulder``, ``/cylinder/state/p_a/cylinder1``) and
+  ``/<topic>/<field>`` for scalars (``/controller/state/lyapunov_V``), named
+  and coloured by static ``SeriesLines``.
+* ``/run/status`` (TextLog: run start, final status and reason),
+  ``/run/config`` (static TextDocument: the resolved configuration).
+* a default blueprint: the 3D view beside plots of the tracking error,
+  pressures (true and measured), hydraulic force (f_H, f_Hd), friction force
+  (true, estimated), valve command and spool, valve opening.
+
+Everything per sample goes through ``send_columns`` once per block (one
+chunk per entity and block), never one ``log`` call per sample.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .base import JOINT_FIELDS, SCALAR_FIELDS, TOPICS, LogBlock, RunInfo
+
+__all__ = ["RerunRecorder", "APPLICATION_ID", "TIMELINE", "series_path", "make_blueprint",
+           "PLOTS"]
+
+APPLICATION_ID = "hydrocascade"
+TIMELINE = "sim_time"
+
+#: the plots of the blueprint: (title, [(topic, field), ...]); the first field of a
+#: pair ("true") is drawn dark and wide, the second ("measured/desired/estimate") light.
+PLOTS: list[tuple[str, list[tuple[str, str]]]] = [
+    ("Tracking error q - q_d [rad]", [("/arm/state", "q_error")]),
+    ("Pressures [Pa] (true, measured)", [
+        ("/cylinder/state", "p_a"), ("/controller/state", "measured_p_a"),
+        ("/cylinder/state", "p_b"), ("/controller/state", "measured_p_b")]),
+    ("Hydraulic force [N] (f_H, f_Hd)", [
+        ("/cylinder/state", "f_hydraulic"), ("/controller/state", "f_hydraulic_desired")]),
+    ("Friction force [N] (true, estimated)", [
+        ("/cylinder/state", "f_friction"), ("/controller/state", "f_friction_estimate")]),
+    ("Valve command and spool [V]", [
+        ("/cylinder/state", "valve_command"), ("/cylinder/state", "spool")]),
+    ("Valve opening [1] (after the dead zone)", [("/cylinder/state", "opening")]),
+]
+
+# tab20: pairs of (dark, light)
+_TAB20 = [
+    (31, 119, 180), (174, 199, 232), (255, 127, 14), (255, 187, 120), (44, 160, 44),
+    (152, 223, 138), (214, 39, 40), (255, 152, 150), (148, 103, 189), (197, 176, 213),
+    (140, 86, 75), (196, 156, 148), (227, 119, 194), (247, 182, 210), (127, 127, 127),
+    (199, 199, 199), (188, 189, 34), (219, 219, 141), (23, 190, 207), (158, 218, 229),
+]
+
+_BARREL_RGBA = (51, 89, 178, 255)
+_ROD_RGBA = (205, 205, 210, 255)
+_PIVOT_RGBA = (230, 230, 230, 255)
+
+
+def _part(name: str) -> str:
+    return rr.escape_entity_path_part(name)
+
+
+def series_path(topic: str, field: str, element: str | None = None) -> str:
+    """Entity path of one series: ``/arm/state/q/shoulder``, ``/controller/state/lyapunov_V``."""
+    base = f"{topic.rstrip('/')}/{_part(field)}"
+    return base if element is None else f"{base}/{_part(element)}"
+
+
+def _elements(field: str, info: RunInfo) -> list[str] | None:
+    if field in SCALAR_FIELDS:
+        return None
+    return list(info.joint_names) if field in JOINT_FIELDS else list(info.cylinder_names)
+
+
+def _series_styles(info: RunInfo) -> dict[str, tuple[str, tuple[int, int, int], float]]:
+    """entity path -> (name, colour, width) for every series."""
+    styles: dict[str, tuple[str, tuple[int, int, int], float]] = {}
+    for _title, fields in PLOTS:
+        pair = 0
+        for idx, (topic, field) in enumerate(fields):
+            light = (len(fields) > 1) and (idx % 2 == 1)
+            if idx % 2 == 0 and idx > 0:
+                pair += len(_elements(field, info) or [None])
+            for j, el in enumerate(_elements(field, info) or [None]):
+                colour = _TAB20[(2 * (pair + j)) % 20 + (1 if light else 0)]
+                name = field if el is None else f"{field}[{el}]"
+                styles[series_path(topic, field, el)] = (name, colour, 1.5 if light else 2.0)
+    for topic, fields in TOPICS.items():
+        for fi, field in enumerate(fields):
+            for j, el in enumerate(_elements(field, info) or [None]):
+                path = series_path(topic, field, el)
+                if path not in styles:
+                    name = field if el is None else f"{field}[{el}]"
+                    styles[path] = (name, _TAB20[(2 * (fi + j)) % 20], 1.5)
+    return styles
+
+
+def make_blueprint(info: RunInfo) -> rrb.Blueprint:
+    """The default blueprint: the 3D view beside the plots of :data:`PLOTS`."""
+    plots = []
+    for title, fields in PLOTS:
+        contents = []
+        for topic, field in fields:
+            els = _elements(field, info)
+            contents.append(f"+ {series_path(topic, field)}" + ("" if els is None else "/**"))
+        plots.append(rrb.TimeSeriesView(origin="/", contents=contents, name=title,
+                                        plot_legend=rrb.PlotLegend(visible=True)))
+    spatial = rrb.Spatial3DView(
+        origin="/world", name="Arm",
+        eye_controls=rrb.EyeControls3D(position=(0.4, -3.0, 0.35), look_target=(0.35, 0.0, -0.15),
+                                       eye_up=(0.0, 0.0, 1.0)),
+    )
+    left = rrb.Vertical(spatial, rrb.TextLogView(origin="/run", name="Run"),
+                        row_shares=[0.85, 0.15])
+    return rrb.Blueprint(
+        rrb.Horizontal(left, rrb.Grid(*plots, grid_columns=2), column_shares=[0.4, 0.6]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+    )
+
+
+def _xyzw(wxyz: np.ndarray) -> np.ndarray:
+    """MuJoCo wxyz -> rerun xyzw (any leading shape)."""
+    return np.concatenate([wxyz[..., 1:4], wxyz[..., 0:1]], axis=-1)
+
+
+def _quat_z_to(u: np.ndarray) -> np.ndarray:
+    """xyzw quaternions (k, 4) rotating +z onto the unit vectors u (k, 3)."""
+    z = np.array([0.0, 0.0, 1.0])
+    xyz = np.cross(np.broadcast_to(z, u.shape), u)
+    w = 1.0 + u[:, 2]
+    q = np.concatenate([xyz, w[:, None]], axis=1)
+    anti = w < 1e-9  # u = -z: half turn about x
+    q[anti] = (1.0, 0.0, 0.0, 0.0)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _rgba(rgba: np.ndarray) -> tuple[int, int, int, int]:
+    c = np.clip(np.asarray(rgba, dtype=float), 0.0, 1.0)
+    return tuple(int(round(255 * v)) for v in c)  # type: ignore[return-value]
+
+
+class RerunRecorder:
+    """Writes ``run.rrd``; implements :class:`hydrocascade.recorders.base.Recorder`.
+
+    ``geometry_rate_hz``: rate of the 3D data (body transforms, cylinders);
+    ``None`` logs it at every sample. The series are always at the full rate.
+    ``batch_seconds``: blocks are copied and sent together once this much
+    simulated time is pending (and on close): one chunk per entity per batch.
+    Measured at 1 kHz: 0.05 s batches cost about 0.1-0.2 s of wall time and
+    2.5 MB of file per simulated second, 1 s batches about 0.01 s and 1.2 MB
+    (each chunk carries an Arrow schema, each row a 16-byte row id). A process
+    killed hard loses the batch in progress (the MCAP log is the one that
+    bounds the loss to 0.1 s).
+    """
+
+    def __init__(self, path: str | Path, geometry_rate_hz: float | None = 50.0,
+                 batch_seconds: float = 1.0) -> None:
+        self.path = Path(path)
+        self.geometry_rate_hz = geometry_rate_hz
+        self.batch_seconds = batch_seconds
+        self._pend_t: list[np.ndarray] = []
+        self._pend_series: list[list[np.ndarray]] = []
+        self._pend_rows = 0
+        self._pend_geom_t: list[np.ndarray] = []
+        self._pend_bodies: list = []
+        self._pend_sites: list = []
+        self._rec: rr.RecordingStream | None = None
+        self._closed = False
+        self._info: RunInfo | None = None
+        self._series: list[tuple[str, str, str, int | None]] = []  # (path, topic, field, column)
+        self._bodies: list[tuple[int, str]] = []  # (body index, entity path)
+        self._cylinders: list[tuple[str, int, int, float | None, float | None]] = []
+        self._last_bucket: int | None = None
+        self._last_time_ns = 0
+        self._rows = 0
+
+    # -- Recorder ---------------------------------------------------------------
+    def open(self, info: RunInfo) -> None:
+        if self._rec is not None or self._closed:
+            raise RuntimeError(f"RerunRecorder({self.path}) is already open or closed")
+        model = mujoco.MjModel.from_xml_string(info.model_xml)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        rec = rr.RecordingStream(APPLICATION_ID)
+        rec.save(self.path, default_blueprint=make_blueprint(info))
+        self._rec = rec
+        self._info = info
+        rec.send_recording_name(f"{info.scenario} {info.created_utc}")
+
+        rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._log_geometry(rec, model, info)
+        rec.log("/run/config", rr.TextDocument(
+            f"# {info.scenario}\n\nhydrocascade {info.version}, MuJoCo {info.mujoco_version}, "
+            f"created {info.created_utc}, log rate {info.log_rate_hz:g} Hz\n\n"
+            f"```toml\n{info.config_toml}\n```\n", media_type=rr.MediaType.MARKDOWN), static=True)
+        rec.set_time(TIMELINE, duration=np.timedelta64(0, "ns"))
+        rec.log("/run/status", rr.TextLog(f"run started: {info.scenario}", level="INFO"))
+
+        # series entities and their static styles
+        styles = _series_styles(info)
+        for topic, fields in TOPICS.items():
+            for field in fields:
+                els = _elements(field, info)
+                for j, el in enumerate(els or [None]):
+                    path = series_path(topic, field, el)
+                    self._series.append((path, topic, field, None if els is None else j))
+                    self._pend_series.append([])
+                    name, colour, width = styles[path]
+                    rec.log(path, rr.SeriesLines(names=[name], colors=[colour], widths=[width]),
+                            static=True)
+
+    def _log_geometry(self, rec: rr.RecordingStream, m: mujoco.MjModel, info: RunInfo) -> None:
+        body_names = list(info.body_names) or [m.body(i).name for i in range(m.nbody)]
+        used: set[str] = set()
+        for b in range(m.nbody):
+            bname = body_names[b] if b < len(body_names) else m.body(b).name
+            bpath = "/world/fixed" if b == 0 else f"/world/{_part(bname or f'body{b}')}"
+            if b > 0:
+                self._bodies.append((b, bpath))
+            for g in range(m.ngeom):
+                if m.geom_bodyid[g] != b:
+                    continue
+                gname = m.geom(g).name or f"geom{g}"
+                gpath = f"{bpath}/{_part(gname)}"
+                if gpath in used:
+                    gpath = f"{bpath}/{_part(gname)}_{g}"
+                used.add(gpath)
+                shape = self._primitive(m, g)
+                if shape is None:
+                    continue
+                rec.log(gpath, rr.Transform3D(translation=m.geom_pos[g].astype(float),
+                                              quaternion=_xyzw(m.geom_quat[g].astype(float))),
+                        static=True)
+                rec.log(gpath, shape, static=True)
+        # cylinders: the pivot sites and, from the tendon limits, barrel and rod lengths
+        site_index = {n: i for i, n in enumerate(info.site_names)}
+        for c, (base, eye) in enumerate(info.cylinder_sites):
+            name = info.cylinder_names[c] if c < len(info.cylinder_names) else f"cylinder{c + 1}"
+            ib, ie = site_index.get(base), site_index.get(eye)
+            if ib is None or ie is None:
+                continue
+            barrel = rod = None
+            tid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TENDON, name)
+            if tid >= 0 and m.tendon_limited[tid] and m.tendon_range[tid, 0] > 0:
+                l_min, l_max = (float(v) for v in m.tendon_range[tid])
+                barrel = 0.85 * l_min
+                rod = l_max - barrel + 0.1 * l_min
+            cpath = f"/world/cylinders/{_part(name)}"
+            self._cylinders.append((cpath, ib, ie, barrel, rod))
+            rec.log(f"{cpath}/barrel", rr.Capsules3D.from_fields(
+                radii=[0.028], colors=[_BARREL_RGBA], fill_mode=rr.components.FillMode.Solid),
+                static=True)
+            rec.log(f"{cpath}/rod", rr.Capsules3D.from_fields(
+                radii=[0.0125], colors=[_ROD_RGBA], fill_mode=rr.components.FillMode.Solid),
+                static=True)
+            rec.log(f"{cpath}/pivots", rr.Points3D.from_fields(
+                radii=[0.018], colors=[_PIVOT_RGBA]), static=True)
+
+    @staticmethod
+    def _primitive(m: mujoco.MjModel, g: int):
+        t = int(m.geom_type[g])
+        size = m.geom_size[g].astype(float)
+        colour = [_rgba(m.geom_rgba[g])]
+        solid = rr.components.FillMode.Solid
+        G = mujoco.mjtGeom
+        if t == G.mjGEOM_CAPSULE:  # rerun capsules start at the origin along +z
+            return rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]],
+                                 translations=[(0.0, 0.0, -size[1])], colors=colour,
+                                 fill_mode=solid)
+        if t == G.mjGEOM_CYLINDER:  # rerun cylinders are centred, like MuJoCo's
+            return rr.Cylinders3D(lengths=[2 * size[1]], radii=[size[0]], colors=colour,
+                                  fill_mode=solid)
+        if t == G.mjGEOM_BOX:
+            return rr.Boxes3D(half_sizes=[size], colors=colour, fill_mode=solid)
+        if t == G.mjGEOM_PLANE:  # size 0 means infinite: draw 2 m square
+            hx = size[0] if size[0] > 0 else 1.0
+            hy = size[1] if size[1] > 0 else 1.0
+            return rr.Boxes3D(half_sizes=[(hx, hy, 0.001)], centers=[(0.0, 0.0, -0.001)],
+                              colors=colour, fill_mode=solid)
+        if t == G.mjGEOM_SPHERE:
+            return rr.Ellipsoids3D(half_sizes=[(size[0],) * 3], colors=colour, fill_mode=solid)
+        if t == G.mjGEOM_ELLIPSOID:
+            return rr.Ellipsoids3D(half_sizes=[size], colors=colour, fill_mode=solid)
+        return None  # meshes, height fields, ...: not drawn
+
+    def write(self, block: LogBlock) -> None:
+        """Buffers the block (copied) and sends columns once ``batch_seconds`` are pending."""
+        if self._rec is None:
+            raise RuntimeError(f"RerunRecorder({self.path}) is not open")
+        k = len(block)
+        if k == 0:
+            return
+        time_ns = np.array(block.time_ns, dtype=np.int64)  # copies: blocks may be reused
+        self._pend_t.append(time_ns)
+        for pend, (_path, topic, field, j) in zip(self._pend_series, self._series):
+            arr = block.topics[topic][field]
+            pend.append(np.array(arr if j is None else arr[:, j], dtype=np.float64))
+        if block.poses:
+            self._pend_geometry(block, time_ns)
+        self._rows += k
+        self._last_time_ns = int(time_ns[-1])
+        self._pend_rows += k
+        if self._pend_rows >= self._batch_rows(time_ns):
+            self._send_pending()
+
+    def _batch_rows(self, time_ns: np.ndarray) -> int:
+        if not self.batch_seconds or len(time_ns) < 2:
+            return 1
+        dt = max(1, int(time_ns[-1] - time_ns[0]) // (len(time_ns) - 1))
+        return max(1, int(self.batch_seconds * 1e9 // dt))
+
+    def _pend_geometry(self, block: LogBlock, time_ns: np.ndarray) -> None:
+        if self.geometry_rate_hz:
+            period = max(1, round(1e9 / self.geometry_rate_hz))
+            bucket = time_ns // period
+            sel = np.ones(len(time_ns), dtype=bool)
+            sel[1:] = bucket[1:] != bucket[:-1]
+            if self._last_bucket is not None:
+                sel &= bucket > self._last_bucket
+            idx = np.flatnonzero(sel)
+            if idx.size == 0:
+                return
+            self._last_bucket = int(bucket[idx[-1]])
+        else:
+            idx = np.arange(len(time_ns))
+        xpos = block.poses.get("body_xpos")
+        xquat = block.poses.get("body_xquat")
+        sites = block.poses.get("site_xpos")
+        self._pend_geom_t.append(time_ns[idx])
+        # fancy indexing copies
+        self._pend_bodies.append(None if xpos is None or xquat is None else
+                                 (xpos[idx], xquat[idx]))
+        self._pend_sites.append(None if sites is None else sites[idx])
+
+    def _send_pending(self) -> None:
+        rec = self._rec
+        if rec is None or not self._pend_t:
+            return
+        time_ns = np.concatenate(self._pend_t)
+        times = [rr.TimeColumn(TIMELINE, duration=time_ns.astype("timedelta64[ns]"))]
+        for pend, (path, _topic, _field, _j) in zip(self._pend_series, self._series):
+            rec.send_columns(path, indexes=times,
+                             columns=rr.Scalars.columns(scalars=np.concatenate(pend)))
+            pend.clear()
+        self._pend_t.clear()
+        self._pend_rows = 0
+        if self._pend_geom_t:
+            self._send_geometry(rec)
+
+    def _send_geometry(self, rec: rr.RecordingStream) -> None:
+        gt, bodies, sites = self._pend_geom_t, self._pend_bodies, self._pend_sites
+        self._pend_geom_t, self._pend_bodies, self._pend_sites = [], [], []
+        if all(b is not None for b in bodies):
+            times = [rr.TimeColumn(TIMELINE, duration=np.concatenate(gt).astype("timedelta64[ns]"))]
+            xpos = np.concatenate([b[0] for b in bodies])
+            xquat = np.concatenate([b[1] for b in bodies])
+            for b, path in self._bodies:
+                rec.send_columns(path, indexes=times, columns=rr.Transform3D.columns(
+                    translation=xpos[:, b, :], quaternion=_xyzw(xquat[:, b, :])))
+        if not all(s is not None for s in sites):
+            return
+        times = [rr.TimeColumn(TIMELINE, duration=np.concatenate(gt).astype("timedelta64[ns]"))]
+        site_xpos = np.concatenate(sites)
+        n = site_xpos.shape[0]
+        for cpath, ib, ie, barrel, rod in self._cylinders:
+            p0 = site_xpos[:, ib, :]
+            p1 = site_xpos[:, ie, :]
+            d = p1 - p0
+            length = np.linalg.norm(d, axis=1)
+            u = d / np.maximum(length, 1e-12)[:, None]
+            if barrel is None:  # no stroke limits known: split at the middle
+                lb = lr = 0.5 * length
+            else:
+                lb = np.minimum(barrel, length)
+                lr = np.minimum(rod, length)
+            # rerun capsules run from their origin along +z
+            rec.send_columns(f"{cpath}/barrel", indexes=times, columns=rr.Capsules3D.columns(
+                lengths=lb, translations=p0, quaternions=_quat_z_to(u)))
+            rec.send_columns(f"{cpath}/rod", indexes=times, columns=rr.Capsules3D.columns(
+                lengths=lr, translations=p1, quaternions=_quat_z_to(-u)))
+            pts = np.stack([p0, p1], axis=1).reshape(2 * n, 3)
+            rec.send_columns(f"{cpath}/pivots", indexes=times,
+                             columns=rr.Points3D.columns(positions=pts).partition([2] * n))
+
+    def close(self, status: str, reason: str | None = None) -> None:
+        """Sends what is pending, logs the final status, flushes and closes the file.
+
+        Safe to call more than once (later calls do nothing).
+        """
+        if self._closed:
+            return
+        self._closed = True
+        rec = self._rec
+        if rec is None:
+            return
+        try:
+            self._send_pending()
+            level = {"ok": "INFO", "interrupted": "WARN"}.get(status, "ERROR")
+            text = f"run {status}" + ("" if status == "ok" or not reason else f": {reason}")
+            text += f" ({self._rows} samples, {self._last_time_ns / 1e9:.3f} s)"
+            rec.set_time(TIMELINE, duration=np.timedelta64(self._last_time_ns, "ns"))
+            rec.log("/run/status", rr.TextLog(text, level=level))
+            rec.log("/run/result", rr.TextDocument(
+                f"status: {status}" + (f"\n\nreason: {reason}" if reason else "")), static=True)
+            rec.flush()
+        finally:
+            self._rec = None
+            rec.disconnect()
+
+    @property
+    def rows_written(self) -> int:
+        return self._rows
