@@ -3,19 +3,26 @@
 Every MuJoCo step the loop reads y and dy/dt of each cylinder and calls
 :meth:`Actuators.step`, which advances, over the step dt with y and dy/dt held:
 
-1. the spool u_s toward the held command u (first-order lag, exact),
-2. the opening x = dead_zone(u_s) (the overlap belongs to the spool),
-3. the chamber pressures p_a, p_b (linearly implicit Euler, cavitation floor),
-4. the bristle state z of LuGre-Dupont friction (exact exponential),
+1. the compression of the oil by the piston since the last step, exactly:
+   with constant beta, dp/dt = -beta (dV/dt) / V integrates to
+   p <- p - beta ln(V(y_now) / V(y_before)) on the stroke MuJoCo actually moved,
+2. the spool u_s toward the held command u (first-order lag, exact),
+3. the opening x = dead_zone(u_s) (the overlap belongs to the spool),
+4. the valve flows into the chambers (linearly implicit Euler, the cavitation
+   floor) and the leakage across the piston (exact, conservative),
+5. the bristle state z of LuGre-Dupont friction (exact exponential),
 
 and returns the load force f_L = f_H - f_f (paper Eq. 3) that MuJoCo applies
 along the cylinder's tendon during the step.
 
-Ordering: the states are advanced first and the *updated* f_H and f_f act
-over the step. With MuJoCo's semi-implicit Euler this makes the coupling of
-the oil spring (and the bristle spring) with the arm symplectic-Euler, which
-is stable for omega dt < 2; applying the old forces instead is explicit Euler
-and unstable at any dt.
+Why the compression term is split off: integrating -beta A dy/dt / V with the
+velocity at the start of the step lets the pressure lag the volume by one step;
+with the oil stiffness varying along the stroke that pumps energy into a
+closed, frictionless arm at a rate proportional to dt (measured: 4.6 %/s of the
+oscillation energy at dt = 0.1 ms). With the exact update the closed chambers
+are a position-dependent spring, MuJoCo's semi-implicit Euler is then
+symplectic, and energy is conserved (tests/test_plant.py). The flows, which are
+inputs, are advanced first and the updated f_H and f_f act over the step.
 
 The kernel is compiled by numba; all equations come from
 :mod:`hydrocascade.friction` and :mod:`hydrocascade.hydraulics`.
@@ -93,32 +100,54 @@ def direction_params(fric, pdep, i, v, p_a, p_b):
 
 
 @jit
-def plant_step(y, ydot, u, dt, nsub, p_a, p_b, u_s, z, cyl, fric, pdep, friction_on, out):
+def compress(p, V_new, V_old, beta, p_min):
+    """Exact pressure change of a closed chamber whose volume goes V_old -> V_new (Pa).
+
+    dp/dt = -beta (dV/dt) / V with constant beta gives p - beta ln(V_new / V_old);
+    the cavitation floor p_min bounds it from below.
+    """
+    return max(p - beta * math.log(V_new / V_old), p_min)
+
+
+@jit
+def plant_step(y, ydot, u, dt, nsub, p_a, p_b, u_s, z, y_prev, cyl, fric, pdep, friction_on,
+               out):
     """Advance every cylinder's p_a, p_b, u_s, z (in place) over dt; forces into ``out``.
 
-    y, ydot, u: (n,) stroke (m), velocity (m/s) and held valve command (V).
+    y, ydot, u: (n,) stroke (m), velocity (m/s) and held valve command (V) at the start
+    of the step. y_prev: (n,) the stroke at the previous call (updated to y).
     out: (n, 4) columns f_H, f_f, opening x, f_L = f_H - f_f (N, N, 1, N).
     """
     n = y.shape[0]
     h = dt / nsub
     for i in range(n):
         v = ydot[i]
-        yi = min(max(y[i], 0.0), cyl[i, STROKE])
+        stroke = cyl[i, STROKE]
+        yi = min(max(y[i], 0.0), stroke)
+        yo = min(max(y_prev[i], 0.0), stroke)
+        y_prev[i] = y[i]
         s0, s1, s2, fc, fs, vs, zba = direction_params(fric, pdep, i, v, p_a[i], p_b[i])
-        pa = p_a[i]
-        pb = p_b[i]
+        # 1. compression by the stroke actually travelled since the last step
+        pa = compress(p_a[i], cyl[i, V_A0] + cyl[i, A_A] * yi, cyl[i, V_A0] + cyl[i, A_A] * yo,
+                      cyl[i, BETA], cyl[i, P_MIN])
+        pb = compress(p_b[i], cyl[i, V_B0] + cyl[i, A_B] * (stroke - yi),
+                      cyl[i, V_B0] + cyl[i, A_B] * (stroke - yo), cyl[i, BETA], cyl[i, P_MIN])
         us = u_s[i]
         z0 = z[i]
         zi = z0
         x = 0.0
-        for k in range(nsub):
+        v_a = cyl[i, V_A0] + cyl[i, A_A] * yi
+        v_b = cyl[i, V_B0] + cyl[i, A_B] * (stroke - yi)
+        for _ in range(nsub):
             us = hy.spool_step(us, u[i], h, cyl[i, TAU])
             x = hy.dead_zone(us, cyl[i, U_LO], cyl[i, U_HI], cyl[i, U_MAX])
-            yk = min(max(yi + v * (k * h), 0.0), cyl[i, STROKE])
-            pa, pb = hy.pressure_step(yk, v, pa, pb, x, h, cyl[i, A_A], cyl[i, A_B],
-                                      cyl[i, STROKE], cyl[i, V_A0], cyl[i, V_B0], cyl[i, BETA],
-                                      cyl[i, C_LI], cyl[i, P_S], cyl[i, P_R], cyl[i, K_A],
+            # 2. valve flows (the motion term is in step 1: ydot = 0 here) ...
+            pa, pb = hy.pressure_step(yi, 0.0, pa, pb, x, h, cyl[i, A_A], cyl[i, A_B],
+                                      stroke, cyl[i, V_A0], cyl[i, V_B0], cyl[i, BETA],
+                                      0.0, cyl[i, P_S], cyl[i, P_R], cyl[i, K_A],
                                       cyl[i, K_B], cyl[i, DP_E], cyl[i, P_MIN])
+            # ... and leakage across the piston, exact and conservative
+            pa, pb = hy.leakage_step(pa, pb, v_a, v_b, cyl[i, BETA], cyl[i, C_LI], h)
             if friction_on:
                 zi = fr.bristle_step(zi, v, v, abs(v), h, s0, fr.g_ss(v, fc, fs, vs), zba)
         p_a[i] = pa
@@ -153,6 +182,7 @@ class Actuators:
         self.p_b = np.zeros(n)
         self.u_s = np.zeros(n)
         self.z = np.zeros(n)
+        self.y_prev = np.full(n, np.nan)  # stroke at the last step (set by set_state)
         self.out = np.zeros((n, 4))
 
     @property
@@ -163,7 +193,10 @@ class Actuators:
     def A_b(self) -> np.ndarray:
         return self.cyl[:, A_B]
 
-    def set_state(self, p_a, p_b, u_s=0.0, z=0.0) -> None:
+    def set_state(self, p_a, p_b, u_s=0.0, z=0.0, y=None) -> None:
+        """Set the plant state; ``y`` (m) is the stroke the pressures belong to."""
+        if y is not None:
+            self.y_prev[:] = y
         self.p_a[:] = p_a
         self.p_b[:] = p_b
         self.u_s[:] = u_s
@@ -175,8 +208,8 @@ class Actuators:
 
     def step(self, y, ydot, u, dt) -> np.ndarray:
         """Advance over dt; returns the (n,) load forces f_L to apply (a view of ``out``)."""
-        plant_step(y, ydot, u, dt, self.nsub, self.p_a, self.p_b, self.u_s, self.z, self.cyl,
-                   self.fric, self.pdep, self.friction_on, self.out)
+        plant_step(y, ydot, u, dt, self.nsub, self.p_a, self.p_b, self.u_s, self.z, self.y_prev,
+                   self.cyl, self.fric, self.pdep, self.friction_on, self.out)
         return self.out[:, OUT_FL]
 
     def equilibrium_pressures(self, force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

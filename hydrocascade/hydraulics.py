@@ -297,6 +297,23 @@ def pressure_step(
 
 
 @jit
+def leakage_step(p_a, p_b, V_a, V_b, beta, C_li, dt):
+    """Cross-piston leakage alone over dt (s), chamber volumes held: exact and conservative.
+
+    dp_a/dt = -beta/V_a C_li (p_a - p_b), dp_b/dt = +beta/V_b C_li (p_a - p_b), so the
+    difference decays as exp(-lam dt), lam = beta C_li (1/V_a + 1/V_b), and the volume
+    q = (dp_old - dp_new) / (beta (1/V_a + 1/V_b)) that leaves chamber a enters chamber b
+    (V_a p_a + V_b p_b is unchanged to round-off, for any dt).
+    """
+    if C_li <= 0.0 or dt <= 0.0:
+        return p_a, p_b
+    s = 1.0 / V_a + 1.0 / V_b
+    dp = p_a - p_b
+    q = dp * (-math.expm1(-beta * C_li * s * dt)) / (beta * s)
+    return p_a - beta * q / V_a, p_b + beta * q / V_b
+
+
+@jit
 def hydraulic_force(p_a, p_b, A_a, A_b):
     """Hydraulic force f_H = A_a p_a - A_b p_b in N (positive extends)."""
     return A_a * p_a - A_b * p_b

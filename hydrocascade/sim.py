@@ -7,9 +7,10 @@ One physics step of length dt (``simulation.timestep``):
 2. at a controller sample (every ``1 / (controller.rate dt)`` steps) the sensors
    measure q, qdot, p_a, p_b and the controller computes the valve command u, held
    until the next sample (zero-order hold);
-3. at a log sample the state at t goes into the columnar log buffer;
-4. the actuators advance spool, pressures and friction over [t, t + dt] and write the
+3. the actuators advance spool, pressures and friction over [t, t + dt] and write the
    load force f_L = f_H - f_f into ``ctrl``;
+4. at a log sample the state at t goes into the columnar log buffer: the arm's q, qdot
+   at t, and the chamber pressures, bristle state and forces that act over [t, t + dt];
 5. ``mj_step2`` integrates the arm to t + dt.
 
 No MuJoCo callback is installed (``mj_step1``/``mj_step2`` split, see
@@ -107,9 +108,9 @@ class Simulation:
         J = self._truth.jbar()
         f = np.linalg.solve(J.T, tau_g)
         p_a, p_b = self.actuators.equilibrium_pressures(f)
-        self.actuators.set_state(p_a, p_b, 0.0, 0.0)
-        d.ctrl[arm.actuator_ids] = self.actuators.A_a * p_a - self.actuators.A_b * p_b
         y = arm.y(d)
+        self.actuators.set_state(p_a, p_b, 0.0, 0.0, y)
+        d.ctrl[arm.actuator_ids] = self.actuators.A_a * p_a - self.actuators.A_b * p_b
         bad = (y < -1e-9) | (y > arm.stroke + 1e-9)
         if np.any(bad):
             i = int(np.argmax(bad))
@@ -192,6 +193,7 @@ class Simulation:
                         ctrl.reset(t, meas)
                         first = False
                     u[:] = ctrl.update(t, meas)
+                ctrl_arr[ids] = act.step(y, ydot, u, dt)
                 if k % log_every == 0:
                     self._log_row(buf, t, y, ydot, u, meas, tel, sigma0, gains, is_cascade)
                     if buf.rows == buf.size:
@@ -209,7 +211,6 @@ class Simulation:
                             progress(t, cfg.simulation.duration)
                         if should_stop is not None and should_stop():
                             raise Interrupted(f"stopped at t = {t:.3f} s")
-                ctrl_arr[ids] = act.step(y, ydot, u, dt)
                 step2(m, d)
             # final partial block
             if buf.rows:

@@ -1,0 +1,61 @@
+"""Eq. 22: the rest-to-rest septic, its derivatives, and the printed coefficients' erratum."""
+
+import numpy as np
+import pytest
+
+from hydrocascade.config import TrajectoryConfig
+from hydrocascade.trajectory import PaperTrajectory, paper_polynomial_as_printed, septic
+
+
+@pytest.fixture
+def traj():
+    return PaperTrajectory(TrajectoryConfig())
+
+
+def test_end_points_and_holds(traj):
+    assert traj.joint1(0.0) == (0.43, 0.0, 0.0, 0.0)
+    q, v, a, j = traj.joint1(6.0)
+    assert q == pytest.approx(0.69, abs=1e-15) and v == a == j == 0.0
+    assert traj.joint1(9.0)[0] == 0.69
+    assert traj.joint1(18.0)[0] == pytest.approx(0.43, abs=1e-15)
+    assert traj.joint1(23.0) == (0.43, 0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_derivatives_match_finite_differences(traj, k):
+    h = 1e-5
+    for t in np.linspace(0.05, 23.9, 60):
+        lo, hi = traj.joint1(t - h), traj.joint1(t + h)
+        fd = (hi[k - 1] - lo[k - 1]) / (2 * h)
+        assert traj.joint1(t)[k] == pytest.approx(fd, rel=1e-5, abs=1e-7)
+
+
+def test_continuous_up_to_jerk_at_every_junction(traj):
+    for tj in (6.0, 12.0, 18.0):
+        lo, hi = np.array(traj.joint1(tj - 1e-9)), np.array(traj.joint1(tj + 1e-9))
+        np.testing.assert_allclose(lo, hi, atol=1e-6)
+
+
+def test_printed_coefficients_are_the_septic_rounded():
+    """Erratum E1: the printed polynomial rounds 0.26 (35 s^4 - 84 s^5 + 70 s^6 - 20 s^7), s = t/6."""
+    dq, T = 0.26, 6.0
+    exact = np.array([35, -84, 70, -20]) * dq / T ** np.array([4, 5, 6, 7]) * 1e3
+    printed = np.array([7.0, -2.8, 0.4, -0.02])
+    np.testing.assert_allclose(exact, printed, rtol=0.08)
+    # taken literally it overshoots to 0.793 rad and still moves at t = 6 s
+    assert 0.43 + paper_polynomial_as_printed(6.0) == pytest.approx(0.79288, abs=1e-5)
+    assert septic(1.0) == (1.0, 0.0, 0.0, 0.0)
+
+
+def test_peak_velocity(traj):
+    ts = np.linspace(0, 24, 24001)
+    v = np.array([traj.joint1(t)[1] for t in ts])
+    assert np.max(np.abs(v)) == pytest.approx(traj.peak_velocity(), rel=1e-6)
+    assert traj.peak_velocity() == pytest.approx(2.1875 * 0.26 / 6)
+
+
+def test_other_joints_hold():
+    tr = PaperTrajectory(TrajectoryConfig(), hold=(1.2,))
+    out = tr.evaluate(3.0)
+    assert out.shape == (4, 2)
+    assert out[0, 1] == 1.2 and np.all(out[1:, 1] == 0.0)
