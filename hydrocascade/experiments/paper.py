@@ -1,0 +1,273 @@
+"""``hydrocascade experiment paper``: the paper's section 4, with and without compensation.
+
+Two runs of the paper's experiment on the benchmark rig (``shared/spec/rig.md``),
+identical but for ``controller.friction_compensation``:
+
+* ``OUT/with_compensation/``: the cascade controller with the LuGre friction observer;
+* ``OUT/without_compensation/``: the same controller with f_f hat = 0.
+
+They run side by side in two worker processes (``forkserver`` start method, or
+``spawn`` where forkserver is unavailable) through
+:func:`hydrocascade.runner.run_to_directory`, each writing a complete run
+directory. Everything after that is computed from the logs, read back from
+``run.mcap`` (nothing is taken from the simulations' memory):
+
+* ``comparison.json`` / ``comparison.md``: RMS and max |q1 - q_d1| over the run and
+  per phase (motion, hold, return, rest), the steady-state error at the end of
+  each hold, both runs and the ratio without/with;
+* the paper's figures: ``fig4_joint_reference.png`` ... ``fig9_tracking_error.png``
+  (:data:`hydrocascade.figures.PAPER_FIGURES`).
+
+Library use::
+
+    from pathlib import Path
+    from hydrocascade.experiments.paper import run_paper_experiment
+    code = run_paper_experiment(Path("/tmp/paper"), ["simulation.duration=12"], force=True)
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import multiprocessing as mp
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from ..config import Config, ConfigError, load_config, load_config_text, to_toml
+
+__all__ = ["run_paper_experiment", "comparison", "comparison_markdown", "VARIANTS",
+           "PHASES"]
+
+#: run directory name -> the experiment's setting of controller.friction_compensation
+VARIANTS = {"with_compensation": True, "without_compensation": False}
+PHASES = ("whole", "motion", "hold", "return", "rest")
+OUTPUT_FILES = ("comparison.json", "comparison.md")
+
+
+def _context():
+    methods = mp.get_all_start_methods()
+    return mp.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
+def _run_variant(name: str, cfg_toml: str, out: str, force: bool) -> dict:
+    """Worker: one run into its directory (importable, picklable arguments only)."""
+    from ..runner import run_to_directory
+
+    cfg = load_config_text(cfg_toml, source=f"{name} configuration")
+    outcome = run_to_directory(cfg, Path(out), force=force)
+    res = outcome.result
+    return {"name": name, "status": res.status, "reason": res.reason, "t_end": res.t_end,
+            "wall_time": res.wall_time, "exit_code": outcome.exit_code,
+            "directory": str(outcome.directory)}
+
+
+def _configs(overrides: list[str]) -> dict[str, Config]:
+    user = [o for o in overrides
+            if o.split("=", 1)[0].strip() == "controller.friction_compensation"]
+    if user:
+        raise ConfigError("experiment paper: controller.friction_compensation is set by the "
+                          "experiment (one run with, one without); remove --set "
+                          f"{user[0]}")
+    return {name: load_config(None, list(overrides) +
+                              [f"controller.friction_compensation={'true' if on else 'false'}"])
+            for name, on in VARIANTS.items()}
+
+
+def _check_out(out: Path, force: bool) -> None:
+    from ..runner import check_out_dir
+
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a directory")
+    for name in VARIANTS:
+        check_out_dir(out / name, force)
+    if not force:
+        for f in OUTPUT_FILES:
+            if (out / f).exists():
+                raise ConfigError(f"--out {out}: already holds an experiment ({f}); use --force "
+                                  "to overwrite")
+
+
+# ----------------------------------------------------------------- the comparison
+def _ratio(a: float | None, b: float | None) -> float | None:
+    """|b| / |a| (without / with): how many times larger the error is without compensation."""
+    if a is None or b is None or not (math.isfinite(a) and math.isfinite(b)) or a == 0.0:
+        return None
+    return abs(b) / abs(a)
+
+
+def comparison(metrics: dict[str, dict], joint: str) -> dict:
+    """The comparison of ``metrics`` (variant -> log metrics) on one joint (SI, rad).
+
+    ``{"phases": {phase: {"rms_error"|"max_abs_error": {"with", "without", "ratio"}}},
+    "steady_state_error": {"hold"|"rest": {"with", "without", "ratio"}}}``; the
+    ratio is |without| / |with|; "whole" is the whole run.
+    """
+    jw = metrics["with_compensation"]["joints"][joint]
+    jo = metrics["without_compensation"]["joints"][joint]
+    out: dict = {"joint": joint, "phases": {}, "steady_state_error": {}}
+    for ph in PHASES:
+        pw = jw if ph == "whole" else jw["phases"].get(ph)
+        po = jo if ph == "whole" else jo["phases"].get(ph)
+        if pw is None or po is None:
+            continue
+        out["phases"][ph] = {
+            key: {"with": pw[key], "without": po[key], "ratio": _ratio(pw[key], po[key])}
+            for key in ("rms_error", "max_abs_error")}
+    for ph in ("hold", "rest"):
+        a, b = jw["steady_state_error"].get(ph), jo["steady_state_error"].get(ph)
+        if a is not None and b is not None:
+            out["steady_state_error"][ph] = {"with": a, "without": b, "ratio": _ratio(a, b)}
+    return out
+
+
+def _mrad(x) -> str:
+    return "-" if x is None else f"{1e3 * x:.4g}"
+
+
+def _ratio_txt(r) -> str:
+    return "-" if r is None else f"{r:.3g}"
+
+
+_PHASE_LABEL = {"whole": "whole run", "motion": "motion (outward)", "hold": "hold",
+                "return": "return", "rest": "rest"}
+
+
+def comparison_markdown(comp: dict, runs: dict[str, dict], cfg: Config) -> str:
+    """comparison.md: the table of :func:`comparison` in mrad, with the phases' times."""
+    tr = cfg.trajectory
+    span = {"whole": f"0-{cfg.simulation.duration:g} s", "motion": f"0-{tr.t_move:g} s",
+            "hold": f"{tr.t_move:g}-{tr.t_hold:g} s", "return": f"{tr.t_hold:g}-{tr.t_return:g} s",
+            "rest": f"{tr.t_return:g}-{cfg.simulation.duration:g} s"}
+    lines = [f"# Paper experiment: tracking error of joint 1 ({comp['joint']}), "
+             "with and without friction compensation", "",
+             "Computed from the logs (run.mcap) of the two runs; errors in mrad "
+             "(1 mrad = 1e-3 rad); ratio = without / with.", ""]
+    w = "| phase | time | metric | with compensation | without compensation | ratio |"
+    lines += [w, "|---|---|---|---:|---:|---:|"]
+    for ph, d in comp["phases"].items():
+        for key, label in (("rms_error", "RMS abs(q1 - q_d1)"),
+                           ("max_abs_error", "max abs(q1 - q_d1)")):
+            c = d[key]
+            lines.append(f"| {_PHASE_LABEL[ph]} | {span[ph]} | {label} | {_mrad(c['with'])} | "
+                         f"{_mrad(c['without'])} | {_ratio_txt(c['ratio'])} |")
+    for ph, c in comp["steady_state_error"].items():
+        lines.append(f"| {ph} | last 1 s of the {ph} | steady-state error (mean of q1 - q_d1) | "
+                     f"{_mrad(c['with'])} | {_mrad(c['without'])} | {_ratio_txt(c['ratio'])} |")
+    lines.append("")
+    for name, r in runs.items():
+        lines.append(f"- `{name}/`: status {r['status']}"
+                     + (f" ({r['reason']})" if r.get("reason") else "")
+                     + f", {r['t_end']:.3f} s simulated in {r['wall_time']:.2f} s")
+    return "\n".join(lines) + "\n"
+
+
+def _finite(x):
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_finite(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+# ----------------------------------------------------------------- the experiment
+def _run_all(cfgs: dict[str, Config], out: Path, force: bool, parallel: bool) -> dict[str, dict]:
+    jobs = {name: (name, to_toml(cfg), str(out / name), force) for name, cfg in cfgs.items()}
+    if not parallel:
+        results = {}
+        for name, args in jobs.items():
+            results[name] = _run_variant(*args)
+            if results[name]["status"] == "interrupted":
+                break
+        return results
+    with ProcessPoolExecutor(max_workers=len(jobs), mp_context=_context()) as pool:
+        futures = {name: pool.submit(_run_variant, *args) for name, args in jobs.items()}
+        try:
+            return {name: f.result() for name, f in futures.items()}
+        except KeyboardInterrupt:
+            # Ctrl-C reaches the workers too (same process group): their runs close
+            # their logs as "interrupted"; wait for that, then report the interruption.
+            for f in futures.values():
+                f.cancel()
+            raise
+
+
+def run_paper_experiment(out: Path | None, overrides: list[str] | None = None,
+                         force: bool = False, parallel: bool = True) -> int:
+    """Both runs, the comparison from their logs, the figures; returns the exit status.
+
+    ``out``: output directory (default ``runs/paper-<timestamp>/``). ``overrides``:
+    ``--set`` strings applied to both runs. ``parallel``: two worker processes
+    (else one run after the other in this process). Bad input raises ConfigError
+    before anything is written. Exit 0; 3 if a run diverged (the comparison and
+    figures are still written from what was logged); 130 if interrupted.
+    """
+    from ..figures import PAPER_FIGURES, paper_figures
+    from ..report import analyze_log, load_log, run_config
+
+    overrides = list(overrides or [])
+    cfgs = _configs(overrides)
+    if out is None:
+        stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+        out = Path("runs") / f"paper-{stamp}"
+    out = Path(out)
+    _check_out(out, force)
+    # validate the runs before anything is written (model, initial pose)
+    from ..sim import Simulation
+
+    for cfg in cfgs.values():
+        Simulation(cfg)
+
+    wall0 = time.perf_counter()
+    mode = "in parallel (2 processes)" if parallel else "one after the other"
+    print(f"experiment paper: {cfgs['with_compensation'].simulation.duration:g} s simulated, "
+          f"with and without friction compensation, {mode} -> {out}", flush=True)
+    try:
+        runs = _run_all(cfgs, out, force, parallel)
+    except KeyboardInterrupt:
+        print("interrupted: the runs' logs were closed as 'interrupted'", file=sys.stderr)
+        return 130
+    t_runs = time.perf_counter() - wall0
+    for name, r in runs.items():
+        print(f"  {name}: {r['status']}, {r['t_end']:.3f} s simulated in {r['wall_time']:.2f} s"
+              + (f" ({r['reason']})" if r.get("reason") else ""), flush=True)
+    if len(runs) < len(VARIANTS) or any(r["status"] == "interrupted" for r in runs.values()):
+        print("interrupted: no comparison written", file=sys.stderr)
+        return 130
+
+    # everything below from the logs alone
+    logs = {name: load_log(out / name / "run.mcap") for name in VARIANTS}
+    analysed = {name: analyze_log(log) for name, log in logs.items()}
+    metrics = {name: a["metrics"] for name, a in analysed.items()}
+    cfg_with = run_config(logs["with_compensation"])
+    joint = logs["with_compensation"].joint_names[0]
+    comp = comparison(metrics, joint)
+    for name in runs:  # the status as the log records it
+        runs[name]["status"] = analysed[name]["status"]
+    md = comparison_markdown(comp, runs, cfg_with)
+    doc = {"experiment": "paper", "overrides": overrides, "joint": joint,
+           "units": "rad; ratio = |without| / |with|",
+           "runs": {name: {k: v for k, v in r.items() if k != "name"}
+                    for name, r in runs.items()},
+           "comparison": comp, "metrics": metrics,
+           "wall_time": {"runs": t_runs, "parallel": parallel}}
+    n = len(logs["with_compensation"])
+    figs = paper_figures(logs["with_compensation"], logs["without_compensation"], cfg_with, out,
+                         stride=max(1, n // 4000))
+    doc["figures"] = [p.name for p in figs]
+    doc["wall_time"]["total"] = time.perf_counter() - wall0
+    (out / "comparison.md").write_text(md, encoding="utf-8")
+    (out / "comparison.json").write_text(json.dumps(_finite(doc), indent=2) + "\n",
+                                         encoding="utf-8")
+    print()
+    print(md)
+    print(f"wrote {out / 'comparison.md'}, {out / 'comparison.json'} and "
+          f"{len(figs)} figures ({', '.join(PAPER_FIGURES)}) in "
+          f"{doc['wall_time']['total']:.1f} s")
+    if any(r["status"] == "diverged" for r in runs.values()):
+        return 3
+    return 0
