@@ -309,7 +309,7 @@ def _assemble(path: Path, c: _Collected) -> RunLog:
     for topic, (t, docs) in per_topic.items():
         if t.shape != common.shape or not np.array_equal(t, common):
             keep = np.isin(t, common)
-            docs = [d for d, k in zip(docs, keep) if k]
+            docs = [d for d, k in zip(docs, keep, strict=True) if k]
         props = schemas.get(topic, {}).get("properties", {})
         names = list(props)
         for d in docs[:1]:

@@ -45,7 +45,8 @@ def make_info(scenario: str = "synthetic", log_rate_hz: float = 1000.0) -> RunIn
         scenario=scenario,
         joint_names=[m.joint(i).name for i in range(m.njnt)],
         cylinder_names=cylinder_names,
-        config_toml='[run]\nscenario = "synthetic"\nduration = 2.0\n\n[controller.gains]\nK_D = 250.0\n',
+        config_toml=('[run]\nscenario = "synthetic"\nduration = 2.0\n\n'
+                     '[controller.gains]\nK_D = 250.0\n'),
         model_xml=xml,
         body_names=body_names,
         site_names=site_names,
@@ -62,7 +63,8 @@ def _field_values(fi: int, name: str, t: np.ndarray, n: int | None) -> np.ndarra
     if n is None:
         return scale * (1.0 + np.sin(2 * np.pi * 0.37 * t + 0.1 * fi)) ** 2
     j = np.arange(n)
-    return scale * np.sin(2 * np.pi * (0.3 + 0.07 * fi) * t[:, None] + 0.9 * j + 0.2 * fi) + 1e-3 * (fi + 1)
+    phase = 2 * np.pi * (0.3 + 0.07 * fi) * t[:, None] + 0.9 * j + 0.2 * fi
+    return scale * np.sin(phase) + 1e-3 * (fi + 1)
 
 
 def make_blocks(info: RunInfo, duration: float = 2.0, block_s: float = 0.05) -> list[LogBlock]:

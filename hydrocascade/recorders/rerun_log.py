@@ -309,7 +309,7 @@ class RerunRecorder:
             return
         time_ns = np.array(block.time_ns, dtype=np.int64)  # copies: blocks may be reused
         self._pend_t.append(time_ns)
-        for pend, (_path, topic, field, j) in zip(self._pend_series, self._series):
+        for pend, (_path, topic, field, j) in zip(self._pend_series, self._series, strict=True):
             arr = block.topics[topic][field]
             pend.append(np.array(arr if j is None else arr[:, j], dtype=np.float64))
         if block.poses:
@@ -355,7 +355,7 @@ class RerunRecorder:
             return
         time_ns = np.concatenate(self._pend_t)
         times = [rr.TimeColumn(TIMELINE, duration=time_ns.astype("timedelta64[ns]"))]
-        for pend, (path, _topic, _field, _j) in zip(self._pend_series, self._series):
+        for pend, (path, _topic, _field, _j) in zip(self._pend_series, self._series, strict=True):
             rec.send_columns(path, indexes=times,
                              columns=rr.Scalars.columns(scalars=np.concatenate(pend)))
             pend.clear()
