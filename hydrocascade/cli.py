@@ -1,7 +1,8 @@
 """The ``hydrocascade`` command line (shared/spec/contract.md).
 
 Exit status: 0 success; 2 bad input (nothing written); 3 the simulation diverged
-(logs closed, saying why); 130 interrupted (143 on SIGTERM), logs closed.
+(logs closed, saying why); 130 interrupted (143 on SIGTERM), logs closed; 1 an internal
+error (a bug: one line on stderr, the traceback with HYDROCASCADE_DEBUG=1).
 """
 
 from __future__ import annotations
@@ -9,13 +10,14 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
 from .config import ConfigError, load_config, to_toml
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_DIVERGED = 0, 2, 3
+EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_DIVERGED = 0, 1, 2, 3
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
@@ -64,7 +66,12 @@ def gain_warnings(cfg) -> list[str]:
     if cfg.controller.kind != "cascade":
         return []
     out = []
-    for c in evaluate(cfg):
+    try:
+        conds = evaluate(cfg)
+    except (ArithmeticError, ValueError) as e:  # absurd values overflow the bounds
+        return [f"the gain conditions could not be evaluated for this configuration "
+                f"({type(e).__name__}: {e})"]
+    for c in conds:
         if c.name in ("Eq. 19", "Eq. 20", "LuGre passivity") and not c.holds:
             out.append(f"{c.name} does not hold for {c.cylinder} ({c.direction}): {c.text}; "
                        f"value/bound = {c.value / c.bound:.3g}" if c.bound else c.text)
@@ -90,6 +97,10 @@ def cmd_simulate(args) -> int:
     else:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
         out = Path("runs") / f"{cfg.scenario}-{stamp}"
+        n = 2
+        while out.exists():  # two runs within one second
+            out = Path("runs") / f"{cfg.scenario}-{stamp}-{n}"
+            n += 1
     prog = _Progress(f"simulate {cfg.scenario}")
     outcome = run_to_directory(cfg, out, mcap=not args.no_mcap, rerun=not args.no_rerun,
                                progress=prog, force=args.force)
@@ -211,6 +222,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into head & co.
+        return EXIT_OK
+    except Exception as e:  # a bug: say so in one line (the traceback on request)
+        if os.environ.get("HYDROCASCADE_DEBUG"):
+            raise
+        print(f"error: internal error: {type(e).__name__}: {e} (this is a bug in hydrocascade;"
+              " set HYDROCASCADE_DEBUG=1 for the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
@@ -251,7 +252,7 @@ class SimulationConfig:
 
     duration: float = _p(24.0, "s", "simulated time", gt=0.0, le=1e6)
     timestep: float = _p(5e-4, "s", "MuJoCo timestep (a whole divisor of 1/controller.rate)",
-                         gt=0.0, le=0.1)
+                         ge=1e-5, le=0.1)
     hydraulic_substeps: int = _p(1, "-", "pressure/spool/bristle sub-steps per MuJoCo step",
                                  ge=1, le=1000, integer=True)
     integrator: str = _p("implicitfast", "-", "MuJoCo integrator",
@@ -262,8 +263,9 @@ class SimulationConfig:
 class LoggingConfig:
     """Which logs a run writes, and how often it samples them."""
 
-    rate: float = _p(1000.0, "Hz", "log sample rate (a whole divisor of the physics rate)",
-                     gt=0.0)
+    rate: float = _p(1000.0, "Hz", "log sample rate (a whole divisor of the physics rate; the "
+                     "run checks its physical envelope and polls for Ctrl-C once per logged 0.1 s)",
+                     ge=10.0)
     mcap: bool = _p(True, "-", "write run.mcap")
     rerun: bool = _p(True, "-", "write run.rrd")
 
@@ -446,9 +448,12 @@ def _check(cfg: Config) -> None:
             raise ConfigError(f"friction.{name}.F_s = {fs.F_s} N must be >= friction.{name}.F_c"
                               f" = {fs.F_c} N")
     t = cfg.trajectory
-    if not t.t_move <= t.t_hold <= t.t_return:
-        raise ConfigError(f"trajectory times must satisfy t_move <= t_hold <= t_return, got "
-                          f"{t.t_move}, {t.t_hold}, {t.t_return} s")
+    if not t.t_move <= t.t_hold < t.t_return:
+        raise ConfigError(f"trajectory times must satisfy t_move <= t_hold < t_return (a "
+                          f"zero-length return would be a step), got t_move = {t.t_move}, "
+                          f"t_hold = {t.t_hold}, t_return = {t.t_return} s")
+    _check_scenario(cfg.scenario)
+    _check_strokes(cfg)
     ctrl_period = 1.0 / cfg.controller.rate
     for key, period in (("controller.rate", ctrl_period), ("logging.rate", 1.0 / cfg.logging.rate)):
         ratio = period / s.timestep
@@ -470,6 +475,42 @@ def _check(cfg: Config) -> None:
                               f"{', '.join(PLANT_SECTIONS)}) can differ in the controller's model")
     if cfg.controller.model_error:
         controller_model_config(cfg)  # validates keys and values
+
+
+_SCENARIO = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+
+
+def _check_scenario(name: str) -> None:
+    """The scenario names the default run directory: a plain file name, nothing more."""
+    if not _SCENARIO.fullmatch(name):
+        raise ConfigError(f"scenario = {name!r}: expected a plain name of 1-100 letters, digits, "
+                          "'.', '_' or '-', starting with a letter or digit (it names the run "
+                          "directory runs/<scenario>-<timestamp>)")
+
+
+def _check_strokes(cfg: Config) -> None:
+    """Each active cylinder's stroke must be reachable by some joint angle.
+
+    The pin-to-pin length of cylinder 1 lies in [|d_base - d_eye|, d_base + d_eye] for
+    every shoulder angle, that of cylinder 2 in [|a - b|, a + b] for every elbow angle
+    (pivots at those distances from the joint); the stroke covers lengths
+    [l_min, l_min + stroke]. No overlap: no joint angle puts the piston inside its
+    cylinder. (Whether the configured poses lie inside the stroke is checked on the
+    compiled model.)
+    """
+    arm, stroke = cfg.arm, cfg.cylinder.stroke
+    m1, m2 = arm.mount1, arm.mount2
+    mounts = [("arm.mount1", m1.l_min, m1.base_distance, m1.eye_distance,
+               f"base_distance = {m1.base_distance} m, eye_distance = {m1.eye_distance} m")]
+    if not arm.elbow_locked:
+        mounts.append(("arm.mount2", m2.l_min, m2.a, m2.b, f"a = {m2.a} m, b = {m2.b} m"))
+    for key, l_min, d1, d2, geo in mounts:
+        lo, hi = abs(d1 - d2), d1 + d2
+        if l_min + stroke < lo or l_min > hi:
+            raise ConfigError(
+                f"{key}: no joint angle can reach the stroke: the pin-to-pin length must lie in "
+                f"[{key}.l_min, {key}.l_min + cylinder.stroke] = [{l_min:g}, {l_min + stroke:g}] m,"
+                f" but the mount geometry ({geo}) gives lengths in [{lo:g}, {hi:g}] m only")
 
 
 def config_from_dict(data: dict) -> Config:

@@ -65,10 +65,84 @@ def _required(spec: mujoco.MjSpec, source: str, n_cyl: int) -> None:
                           + ", ".join(missing))
 
 
+def _check_compiled(model: mujoco.MjModel, source: str, joints, cyls) -> None:
+    """Each cylinder must be a straight two-pivot spatial tendon with a plain force motor.
+
+    hydrocascade writes the load force f_L (N) into ``ctrl`` and reads the stroke from
+    ``actuator_length``: anything that scales, limits or filters that force, or bends the
+    tendon, would silently change the physics.
+    """
+    problems = []
+    for j in joints:
+        if model.joint(j).type[0] != mujoco.mjtJoint.mjJNT_HINGE:
+            problems.append(f"joint '{j}' must be a hinge")
+    for c in cyls:
+        t = model.tendon(c)
+        adr, num = int(model.tendon_adr[t.id]), int(model.tendon_num[t.id])
+        sites = [model.site(int(model.wrap_objid[k])).name
+                 if model.wrap_type[k] == mujoco.mjtWrap.mjWRAP_SITE else None
+                 for k in range(adr, adr + num)]
+        if sites != [f"{c}_base", f"{c}_eye"]:
+            problems.append(f"tendon '{c}' must be spatial and run straight from site "
+                            f"'{c}_base' to site '{c}_eye' (found path {sites})")
+        a = model.actuator(c)
+        if (a.trntype[0] != mujoco.mjtTrn.mjTRN_TENDON or int(a.trnid[0]) != t.id):
+            problems.append(f"actuator '{c}' must act on tendon '{c}'")
+        if (a.gear[0] != 1.0 or a.gaintype[0] != mujoco.mjtGain.mjGAIN_FIXED or
+                a.gainprm[0] != 1.0 or a.biastype[0] != mujoco.mjtBias.mjBIAS_NONE or
+                a.dyntype[0] != mujoco.mjtDyn.mjDYN_NONE):
+            problems.append(f"actuator '{c}' must be a plain motor with gear 1 "
+                            f"(<motor tendon=\"{c}\" gear=\"1\"/>)")
+        if a.ctrllimited[0] or a.forcelimited[0]:
+            problems.append(f"actuator '{c}' must not limit ctrl or force "
+                            f"(ctrllimited=\"false\" forcelimited=\"false\")")
+    if problems:
+        raise ConfigError(f"arm.model = {source}: the MJCF does not fit the rig: "
+                          + "; ".join(problems))
+
+
+def check_reference_in_stroke(arm: ArmModel, cfg: Config, samples: int = 201) -> None:
+    """Every pose of the reference trajectory must keep each cylinder inside its stroke.
+
+    The trajectory runs from ``trajectory.q_start`` to ``q_end`` and back (joint 1),
+    the elbow at ``arm.elbow_angle``; a reference beyond an end stop cannot be tracked.
+    Open-loop runs have no reference and are not checked.
+    """
+    if cfg.controller.kind != "cascade":
+        return
+    tr = cfg.trajectory
+    m, d = arm.model, mujoco.MjData(arm.model)
+    for q1 in np.linspace(tr.q_start, tr.q_end, samples):
+        d.qpos[:] = 0.0
+        d.qpos[arm.qpos_adr[0]] = q1
+        if arm.n_joints > 1:
+            d.qpos[arm.qpos_adr[1]] = cfg.arm.elbow_angle
+        mujoco.mj_fwdPosition(m, d)
+        y = arm.y(d)
+        bad = (y < -1e-9) | (y > arm.stroke + 1e-9)
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            raise ConfigError(
+                f"the reference trajectory leaves the stroke: joint 1 at {q1:.4g} rad (between "
+                f"trajectory.q_start = {tr.q_start} and trajectory.q_end = {tr.q_end} rad) puts "
+                f"{arm.cylinder_names[i]} at y = {y[i]:.4f} m, outside its stroke "
+                f"[0, {arm.stroke}] m")
+
+
 def build_spec(cfg: Config) -> mujoco.MjSpec:
     """The MjSpec of the configured arm (not yet compiled)."""
     arm, cyl = cfg.arm, cfg.cylinder
     path = Path(arm.model) if arm.model else bundled_model_path()
+    if arm.model:
+        if not path.exists():
+            raise ConfigError(f"arm.model = {arm.model!r}: file not found (looked for "
+                              f"{path.resolve()})")
+        if not path.is_file():
+            raise ConfigError(f"arm.model = {arm.model!r}: not a file")
+        try:
+            path.open("rb").close()
+        except OSError as e:
+            raise ConfigError(f"arm.model = {arm.model!r}: cannot read the file ({e})") from None
     try:
         spec = mujoco.MjSpec.from_file(str(path))
     except FileNotFoundError:
@@ -78,6 +152,8 @@ def build_spec(cfg: Config) -> mujoco.MjSpec:
     _required(spec, repr(arm.model or str(path)), 2)
 
     spec.option.timestep = cfg.simulation.timestep
+    # a NaN in the state must stop the run as diverged, not reset it silently to t = 0
+    spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
     spec.option.integrator = INTEGRATORS[cfg.simulation.integrator]
     spec.option.gravity = [0.0, 0.0, -arm.gravity]
 
@@ -183,6 +259,7 @@ def build_model(cfg: Config) -> ArmModel:
         raise ConfigError(f"the configured arm does not compile in MuJoCo: {e}") from None
     joints = ("shoulder",) if cfg.arm.elbow_locked else ("shoulder", "elbow")
     cyls = ("cylinder1",) if cfg.arm.elbow_locked else ("cylinder1", "cylinder2")
+    _check_compiled(model, repr(cfg.arm.model or str(bundled_model_path())), joints, cyls)
     qpos_adr = np.array([model.joint(j).qposadr[0] for j in joints], dtype=np.int64)
     dof_adr = np.array([model.joint(j).dofadr[0] for j in joints], dtype=np.int64)
     act = np.array([model.actuator(c).id for c in cyls], dtype=np.int64)

@@ -67,31 +67,71 @@ def _finite(x):
     return x
 
 
+def _write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file: never a half-written file."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+
+
+def block_size_for(cfg: Config) -> int:
+    """Log rows per block: one block spans at most 0.1 s simulated.
+
+    The envelope checks and the signal flag are polled once per block, so this bounds
+    how long a diverging or interrupted run goes on (``logging.rate`` >= 10 Hz).
+    """
+    return max(1, int(math.floor(0.1 * cfg.logging.rate + 1e-9)))
+
+
+class _MujocoWarnings:
+    """Collects MuJoCo's warning texts during a run (instead of MUJOCO_LOG.TXT in the cwd).
+
+    MuJoCo's warning handler is global to the process: the previous one is restored
+    on exit.
+    """
+
+    def __init__(self, limit: int = 20):
+        self.messages: list[str] = []
+        self.limit = limit
+        self._previous = None
+
+    def _handler(self, msg) -> None:
+        if len(self.messages) < self.limit:
+            self.messages.append(str(msg).strip())
+
+    def __enter__(self):
+        import mujoco
+
+        self._previous = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import mujoco
+
+        mujoco.set_mju_user_warning(self._previous)
+
+
 def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool = True,
                      progress: Callable[[float, float], None] | None = None,
                      handle_signals: bool = True, force: bool = False,
                      keep_history: bool = False) -> RunOutcome:
-    """Simulate ``cfg`` and write its run directory. Bad input raises ConfigError first."""
+    """Simulate ``cfg`` and write its run directory.
+
+    Bad input raises ConfigError before anything is written: the output directory,
+    the model, the initial pose and the reference are all checked first. The files
+    of the run appear as follows: ``config.toml`` (written whole), ``run.mcap`` and
+    ``run.rrd`` (streamed, closed with the run's status on every path), and
+    ``summary.json`` (written whole) last. If a log cannot be opened, the files this
+    call created are removed again.
+    """
+    from .model import check_reference_in_stroke
+
     out = Path(out)
     check_out_dir(out, force)
     sim = Simulation(cfg)  # all validation (model, initial pose) before anything is written
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "config.toml").write_text(to_toml(cfg), encoding="utf-8")
+    check_reference_in_stroke(sim.arm, cfg)
     info = sim.run_info()
-    recorders = []
-    try:
-        if mcap and cfg.logging.mcap:
-            from .recorders.mcap_log import McapRecorder
-            recorders.append(McapRecorder(out / "run.mcap"))
-        if rerun and cfg.logging.rerun:
-            from .recorders.rerun_log import RerunRecorder
-            recorders.append(RerunRecorder(out / "run.rrd"))
-        for r in recorders:
-            r.open(info)
-    except BaseException:
-        for r in recorders:
-            r.close("diverged", "a log could not be opened")
-        raise
 
     stop = threading.Event()
     got: list[int] = []
@@ -105,17 +145,64 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
         for s in (signal.SIGINT, signal.SIGTERM):
             previous[s] = signal.signal(s, handler)
     try:
-        res = sim.run(recorders, keep_history=keep_history, should_stop=stop.is_set,
-                      progress=progress)
-    except BaseException as e:
+        new_dirs = []  # the directories this call creates, innermost first
+        d = out.absolute()
+        while not d.exists() and d != d.parent:
+            new_dirs.append(d)
+            d = d.parent
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ConfigError(f"--out {out}: cannot create the run directory ({e})") from None
+        created: list[Path] = []
+        recorders = []
+        try:
+            for f in RUN_FILES:  # --force: no file of the previous run survives
+                if (out / f).is_file():
+                    (out / f).unlink()
+            created.append(out / "config.toml")
+            _write_atomic(out / "config.toml", to_toml(cfg))
+            if mcap and cfg.logging.mcap:
+                from .recorders.mcap_log import McapRecorder
+                created.append(out / "run.mcap")
+                recorders.append(McapRecorder(out / "run.mcap"))
+            if rerun and cfg.logging.rerun:
+                from .recorders.rerun_log import RerunRecorder
+                created.append(out / "run.rrd")
+                recorders.append(RerunRecorder(out / "run.rrd"))
+            for r in recorders:
+                r.open(info)
+        except BaseException as e:
+            for r in recorders:
+                try:
+                    r.close("diverged", "a log could not be opened")
+                except Exception:  # noqa: BLE001 - cleaning up after the first error
+                    pass
+            for f in created:
+                f.unlink(missing_ok=True)
+            for d in new_dirs:
+                try:
+                    d.rmdir()
+                except OSError:
+                    break
+            if isinstance(e, OSError):
+                raise ConfigError(f"--out {out}: cannot write the run ({e})") from None
+            raise
+
+        with _MujocoWarnings() as mj_warnings:
+            try:
+                res = sim.run(recorders, keep_history=keep_history, should_stop=stop.is_set,
+                              progress=progress, block_size=block_size_for(cfg))
+            except BaseException as e:
+                for r in recorders:
+                    r.close("diverged", f"internal error: {type(e).__name__}: {e}")
+                raise
+        if res.status == "diverged" and mj_warnings.messages and res.reason:
+            res.reason += f" (MuJoCo: {mj_warnings.messages[0]})"
         for r in recorders:
-            r.close("diverged", f"internal error: {type(e).__name__}: {e}")
-        raise
+            r.close(res.status, res.reason)
+        _write_atomic(out / "summary.json", json.dumps(summary_dict(cfg, res), indent=2) + "\n")
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
-    for r in recorders:
-        r.close(res.status, res.reason)
-    (out / "summary.json").write_text(json.dumps(summary_dict(cfg, res), indent=2) + "\n",
-                                      encoding="utf-8")
     return RunOutcome(res, out, got[0] if got else None)
