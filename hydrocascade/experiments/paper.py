@@ -214,6 +214,10 @@ def run_paper_experiment(out: Path | None, overrides: list[str] | None = None,
     if out is None:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
         out = Path("runs") / f"paper-{stamp}"
+        n = 2
+        while out.exists():  # two experiments within one second
+            out = Path("runs") / f"paper-{stamp}-{n}"
+            n += 1
     out = Path(out)
     _check_out(out, force)
     # validate the runs before anything is written (model, initial pose)
