@@ -42,10 +42,20 @@ __all__ = ["resolve_mcap", "load_log", "run_config", "run_phases", "log_blocks",
            "analyze_log", "analyze_paths", "format_table", "run_labels", "analyze_main",
            "joint_error", "BLOCK_ROWS"]
 
-#: rows per block, as the simulation hands them to its recorders and its accumulator
-#: (``Simulation.run(block_size=100)``); with the same blocks every sum is formed in
-#: the same order, so the metrics of a log equal the in-memory ones bit for bit.
+#: rows per block when the run's own block size is unknown; otherwise the log is cut
+#: exactly as the simulation cut it for its recorders and its accumulator
+#: (:func:`hydrocascade.runner.block_size_for`, 0.1 s of rows): with the same blocks
+#: every sum is formed in the same order, so the metrics of a log equal the in-memory
+#: ones bit for bit (any other block size agrees to rounding).
 BLOCK_ROWS = 100
+
+
+def _block_rows(cfg: Config) -> int:
+    try:
+        from .runner import block_size_for
+    except ImportError:  # pragma: no cover - older runner
+        return BLOCK_ROWS
+    return int(block_size_for(cfg))
 
 # the fields the metrics read (a log without them is not a usable run log)
 _NEEDED = {
@@ -125,7 +135,7 @@ def log_metrics(run: RunLog, cfg: Config | None = None) -> dict:
     cfg = run_config(run) if cfg is None else cfg
     acc = MetricsAccumulator(run_phases(cfg), run.joint_names, run.cylinder_names,
                              cfg.valve.command_limit)
-    for block in log_blocks(run):
+    for block in log_blocks(run, _block_rows(cfg)):
         acc.update(block)
     return acc.result()
 

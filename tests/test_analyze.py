@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -192,3 +193,20 @@ def test_truncated_log_is_analysed_as_incomplete(runs, tmp_path, capsys):
     shutil.copy(src, tmp_path / "whole.mcap")
     assert analyze_paths([tmp_path / "whole.mcap"])[0][str(tmp_path / "whole.mcap")][
         "status"] == "ok"
+
+
+def test_plain_mcap_script_agrees(runs):
+    """scripts/analyze_mcap.py reads the log without hydrocascade and finds the same RMS."""
+    import re
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "analyze_mcap.py"
+    src = script.read_text()
+    assert not re.search(r"^\s*(import|from)\s+hydrocascade", src, re.M)
+    out = subprocess.run([sys.executable, str(script), str(runs["with"].directory / "run.mcap")],
+                         capture_output=True, text=True, timeout=60, check=True).stdout
+    rms = float(re.search(r"shoulder: RMS \|q - q_d\| = (\S+) rad", out).group(1))
+    assert rms == pytest.approx(runs["with"].result.metrics["joints"]["shoulder"]["rms_error"],
+                                rel=1e-4)
+    assert "status: ok" in out and "attachment model.xml" in out
