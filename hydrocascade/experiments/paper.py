@@ -53,15 +53,23 @@ def _context():
 
 
 def _run_variant(name: str, cfg_toml: str, out: str, force: bool) -> dict:
-    """Worker: one run into its directory (importable, picklable arguments only)."""
+    """Worker: one run into its directory, then its log read back from ``run.mcap``.
+
+    Reading the log here lets the two reads run in parallel too; what the parent
+    gets is the MCAP's content (``"log"``, a RunLog), not the simulation's memory.
+    """
+    from ..report import load_log
     from ..runner import run_to_directory
 
     cfg = load_config_text(cfg_toml, source=f"{name} configuration")
     outcome = run_to_directory(cfg, Path(out), force=force)
     res = outcome.result
+    log = None
+    if res.status != "interrupted" and (outcome.directory / "run.mcap").is_file():
+        log = load_log(outcome.directory / "run.mcap")
     return {"name": name, "status": res.status, "reason": res.reason, "t_end": res.t_end,
             "wall_time": res.wall_time, "exit_code": outcome.exit_code,
-            "directory": str(outcome.directory)}
+            "directory": str(outcome.directory), "log": log}
 
 
 def _configs(overrides: list[str]) -> dict[str, Config]:
@@ -243,8 +251,9 @@ def run_paper_experiment(out: Path | None, overrides: list[str] | None = None,
         print("interrupted: no comparison written", file=sys.stderr)
         return 130
 
-    # everything below from the logs alone
-    logs = {name: load_log(out / name / "run.mcap") for name in VARIANTS}
+    # everything below from the logs alone (read back from run.mcap by the workers)
+    logs = {name: runs[name].pop("log") or load_log(out / name / "run.mcap")
+            for name in VARIANTS}
     analysed = {name: analyze_log(log) for name, log in logs.items()}
     metrics = {name: a["metrics"] for name, a in analysed.items()}
     cfg_with = run_config(logs["with_compensation"])
@@ -269,8 +278,8 @@ def run_paper_experiment(out: Path | None, overrides: list[str] | None = None,
                                          encoding="utf-8")
     print()
     print(md)
-    print(f"wrote {out / 'comparison.md'}, {out / 'comparison.json'} and "
-          f"{len(figs)} figures ({', '.join(PAPER_FIGURES)}) in "
+    print(f"runs and log read-back {t_runs:.1f} s; wrote {out / 'comparison.md'}, "
+          f"{out / 'comparison.json'} and {len(figs)} figures ({', '.join(PAPER_FIGURES)}) in "
           f"{doc['wall_time']['total']:.1f} s")
     if any(r["status"] == "diverged" for r in runs.values()):
         return 3
