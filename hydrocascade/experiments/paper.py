@@ -31,6 +31,7 @@ import datetime as _dt
 import json
 import math
 import multiprocessing as mp
+import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -210,9 +211,10 @@ def run_paper_experiment(out: Path | None, overrides: list[str] | None = None,
 
     ``out``: output directory (default ``runs/paper-<timestamp>/``). ``overrides``:
     ``--set`` strings applied to both runs. ``parallel``: two worker processes
-    (else one run after the other in this process). Bad input raises ConfigError
-    before anything is written. Exit 0; 3 if a run diverged (the comparison and
-    figures are still written from what was logged); 130 if interrupted.
+    (else, and on a single-core machine, one run after the other in this process).
+    Bad input raises ConfigError before anything is written. Exit 0; 3 if a run
+    diverged (the comparison and figures are still written from what was logged);
+    130 if interrupted.
     """
     from ..figures import PAPER_FIGURES, paper_figures
     from ..report import analyze_log, load_log, run_config
@@ -235,6 +237,7 @@ def run_paper_experiment(out: Path | None, overrides: list[str] | None = None,
         Simulation(cfg)
 
     wall0 = time.perf_counter()
+    parallel = parallel and (os.cpu_count() or 1) >= 2
     mode = "in parallel (2 processes)" if parallel else "one after the other"
     print(f"experiment paper: {cfgs['with_compensation'].simulation.duration:g} s simulated, "
           f"with and without friction compensation, {mode} -> {out}", flush=True)
