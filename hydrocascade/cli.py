@@ -215,7 +215,14 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as e:  # argparse: 2 on bad usage, 0 on --help
         return int(e.code or 0)
     try:
-        return int(args.func(args))
+        rc = int(args.func(args))
+        if argv is None and rc in (130, 143) and args.command == "simulate":
+            # Interrupted from the shell: the logs and summary.json are closed and written,
+            # and tearing down numba, LLVM and MuJoCo would take another 0.3-1 s. Leave now.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(rc)
+        return rc
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -106,9 +106,10 @@ def check_reference_in_stroke(arm: ArmModel, cfg: Config, samples: int = 201) ->
 
     The trajectory runs from ``trajectory.q_start`` to ``q_end`` and back (joint 1),
     the elbow at ``arm.elbow_angle``; a reference beyond an end stop cannot be tracked.
-    Open-loop runs have no reference and are not checked.
+    Open-loop runs have no reference and are not checked, nor are the cylinder_*
+    references (config checks those against the stroke).
     """
-    if cfg.controller.kind != "cascade":
+    if cfg.controller.kind != "cascade" or getattr(cfg.trajectory, "kind", "paper") != "paper":
         return
     tr = cfg.trajectory
     m, d = arm.model, mujoco.MjData(arm.model)
