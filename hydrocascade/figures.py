@@ -176,8 +176,8 @@ def analysis_figures(runs: Sequence[tuple[str, RunLog]], out: Path,
             if c in r.cylinder_names:
                 cc = r.cylinder_names.index(c)
                 cs = r.topics["/cylinder/state"]
-                a.plot(r.time, cs["valve_command"][:, cc], color=COLORS[k % 10], lw=0.8,
-                       label=f"{label}: command u")
+                a.plot(r.time, cs["valve_command"][:, cc], color=COLORS[k % 10], lw=0.7,
+                       alpha=0.75, label=f"{label}: command u")
                 a.plot(r.time, cs["spool"][:, cc], color=COLORS[k % 10], lw=0.8, ls="--",
                        alpha=0.7, label=f"{label}: spool u_s")
         a.set_ylabel(f"{c}: valve [V]")
