@@ -206,10 +206,18 @@ class Actuators:
         self.out[:, OUT_X] = 0.0
         self.out[:, OUT_FL] = self.out[:, OUT_FH]
 
+    def kernel_args(self) -> tuple:
+        """What :func:`plant_step` takes after (y, ydot, u, dt), in its order.
+
+        The compiled loop (:mod:`hydrocascade._loop`) calls ``plant_step(y, ydot, u, dt,
+        *kernel_args())``, so a change to the kernel's state goes here and nowhere else.
+        """
+        return (self.nsub, self.p_a, self.p_b, self.u_s, self.z, self.y_prev, self.cyl,
+                self.fric, self.pdep, self.friction_on, self.out)
+
     def step(self, y, ydot, u, dt) -> np.ndarray:
         """Advance over dt; returns the (n,) load forces f_L to apply (a view of ``out``)."""
-        plant_step(y, ydot, u, dt, self.nsub, self.p_a, self.p_b, self.u_s, self.z, self.y_prev,
-                   self.cyl, self.fric, self.pdep, self.friction_on, self.out)
+        plant_step(y, ydot, u, dt, *self.kernel_args())
         return self.out[:, OUT_FL]
 
     def equilibrium_pressures(self, force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -36,18 +36,54 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
+import mujoco
 import numpy as np
 
 from . import friction as fr
 from . import hydraulics as hy
 from ._jit import jit
+from ._mjc import (
+    F_COMPOS,
+    F_COMVEL,
+    F_CRB,
+    F_FULLM,
+    F_FWDVELOCITY,
+    F_KINEMATICS,
+    F_MAKEM,
+    F_RNE,
+    F_TENDON,
+    F_TRANSMISSION,
+    FNS,
+    call_md,
+    call_md_int_ptr,
+    call_md_ptr,
+)
 from .actuators import (
-    A_A, A_B, C_LI, DP_E, K_A, K_B, P_MIN, P_R, P_S, STROKE, U_HI, U_LO, U_MAX, V_A0, V_B0, BETA,
-    cylinder_table, direction_params, friction_table, pressure_table,
+    A_A,
+    A_B,
+    BETA,
+    C_LI,
+    DP_E,
+    K_A,
+    K_B,
+    P_R,
+    P_S,
+    STROKE,
+    U_HI,
+    U_LO,
+    U_MAX,
+    V_A0,
+    V_B0,
+    cylinder_table,
+    direction_params,
+    friction_table,
+    pressure_table,
 )
 from .config import Config, ConfigError, GainsConfig, controller_model_config
 from .model import ArmModel, Dynamics, build_model
-from .trajectory import PaperTrajectory
+from .trajectory import PaperTrajectory, septic, trajectory_joint1_kernel
+
+_septic = jit(septic)  # the trajectory's own profile, compiled for the kernels below
 
 
 @dataclass
@@ -126,16 +162,245 @@ def force_law(f_hd, fhd_rate, y, ydot, p_a, p_b, jbar_s0, K_P, cyl, deadzone_inv
     return u
 
 
+@jit
+def lyapunov_value(H, s0, e, z, z_hat, f_h, f_hd, K_P1, K_obs, sigma0):
+    """V of Eq. A11 with z~ = z - z_hat and f~ = f_h - f_hd (arrays over joints/cylinders)."""
+    n = s0.shape[0]
+    sHs = 0.0
+    for j in range(n):
+        w = 0.0
+        for i in range(n):
+            w += s0[i] * H[i, j]
+        sHs += w * s0[j]
+    ee = 0.0
+    for j in range(n):
+        ee += e[j] * e[j]
+    ff = 0.0
+    zz = 0.0
+    for i in range(f_h.shape[0]):
+        ft = f_h[i] - f_hd[i]
+        ff += ft * ft
+        zt = z[i] - z_hat[i]
+        zz += sigma0[i] * (zt * zt)
+    v = 0.5 * sHs + 0.5 * K_P1 * ee + 0.5 * ff
+    if K_obs > 0.0:
+        v += 0.5 * zz / K_obs
+    return v
+
+
 def lyapunov(H, s0, e, z_tilde, f_tilde, gains: GainsConfig, sigma0) -> float:
     """V of Eq. A11: 1/2 s0'H s0 + 1/2 e'K_P1 e + 1/2 z~'S0 K_obs^-1 z~ + 1/2 f~'f~.
 
     The paper adds J and N^2 with an implicit unit weight (docs/errata.md, E8);
     so does this function. With K_obs = 0 the observer term is dropped.
     """
-    v = 0.5 * float(s0 @ H @ s0) + 0.5 * gains.K_P1 * float(e @ e) + 0.5 * float(f_tilde @ f_tilde)
-    if gains.K_obs > 0.0:
-        v += 0.5 * float(np.sum(sigma0 * z_tilde**2)) / gains.K_obs
-    return v
+    f = np.atleast_1d(np.asarray(f_tilde, dtype=float))
+    z = np.atleast_1d(np.asarray(z_tilde, dtype=float))
+    return float(lyapunov_value(np.atleast_2d(np.asarray(H, dtype=float)),
+                                np.atleast_1d(np.asarray(s0, dtype=float)),
+                                np.atleast_1d(np.asarray(e, dtype=float)), z, np.zeros_like(z),
+                                f, np.zeros_like(f), float(gains.K_P1), float(gains.K_obs),
+                                np.atleast_1d(np.asarray(sigma0, dtype=float))))
+
+
+@jit
+def reference_joint1(t, q_start, q_end, t_move, t_hold, t_return):
+    """(q, qdot, qddot, qdddot) of joint 1: :meth:`PaperTrajectory.joint1` as a kernel."""
+    dq = q_end - q_start
+    if t < t_move:
+        T = t_move
+        p, dp, ddp, dddp = _septic(t / T)
+        return (q_start + dq * p, dq * dp / T, dq * ddp / math.pow(T, 2.0),
+                dq * dddp / math.pow(T, 3.0))
+    if t <= t_hold:
+        return q_end, 0.0, 0.0, 0.0
+    if t < t_return:
+        T = t_return - t_hold
+        p, dp, ddp, dddp = _septic((t - t_hold) / T)
+        return (q_end - dq * p, -dq * dp / T, -dq * ddp / math.pow(T, 2.0),
+                -dq * dddp / math.pow(T, 3.0))
+    return q_start, 0.0, 0.0, 0.0
+
+
+@jit
+def _bias(fns, m, d, qvel, dadr, v, rne, out):
+    """out = C(q, v) v + G(q) of the controller's model at its current position."""
+    for j in range(dadr.shape[0]):
+        qvel[dadr[j]] = v[j]
+    call_md(fns[F_COMVEL], m, d)
+    call_md_int_ptr(fns[F_RNE], m, d, 0, rne.ctypes.data)
+    for j in range(dadr.shape[0]):
+        out[j] = rne[dadr[j]]
+
+
+@jit
+def _solve_transposed(J, b, x):
+    """x = J^-T b (Gaussian elimination with partial pivoting; one division for n = 1)."""
+    n = b.shape[0]
+    if n == 1:
+        x[0] = b[0] / J[0, 0]
+        return
+    A = J.T.copy()
+    r = b.copy()
+    for c in range(n):
+        p = c
+        for i in range(c + 1, n):
+            if abs(A[i, c]) > abs(A[p, c]):
+                p = i
+        if p != c:
+            for k in range(n):
+                A[c, k], A[p, k] = A[p, k], A[c, k]
+            r[c], r[p] = r[p], r[c]
+        for i in range(c + 1, n):
+            f = A[i, c] / A[c, c]
+            for k in range(c, n):
+                A[i, k] -= f * A[c, k]
+            r[i] -= f * r[c]
+    for i in range(n - 1, -1, -1):
+        s = r[i]
+        for k in range(i + 1, n):
+            s -= A[i, k] * x[k]
+        x[i] = s / A[i, i]
+
+
+# rows of the controller's work array
+(_W_E, _W_EDOT, _W_QDR, _W_QDDR, _W_S0, _W_TAU, _W_G, _W_C, _W_CP, _W_CM, _W_Y, _W_YDOT,
+ _W_JS0, _W_CORR, _W_FHD, _W_V) = range(16)
+N_WORK_ROWS = 16
+
+
+@jit
+def cascade_update(t, q, qdot, p_a, p_b,
+                   fns, m, d, qpos, qvel, act_len, act_vel, moment, rownnz, rowadr, colind,
+                   qadr, dadr, ids, l_min, rne, M, J,
+                   traj, hold, gains, T, flags, state,
+                   z_hat, f_hat, f_hd_prev, rate, u, work, cyl, fric, pdep,
+                   q_d, qdot_d, qddot_d, s0_out, f_hd_out, f_hat_out, z_hat_out, H_out):
+    """One sample of the cascade controller (paper section 3); the valve command into ``u``.
+
+    t: sample time (s); q, qdot, p_a, p_b: the measurement. The controller's own MuJoCo
+    model is ``m``/``d`` (struct addresses, see :mod:`hydrocascade._mjc`) with the views
+    qpos ... colind of its MjData; qadr, dadr, ids, l_min index its joints and cylinders.
+    traj = (q_start, q_end, t_move, t_hold, t_return); hold: other joints' angles;
+    gains = (Lambda, K_P1, K_D, K_obs, K_P, k_v); flags = (compensate, use_rate,
+    deadzone_inverse); state[0] = 1 before the first sample. z_hat, f_hat, f_hd_prev, rate:
+    the controller's state; q_d ... H_out: its telemetry. Everything is updated in place.
+    """
+    nj = q.shape[0]
+    nc = u.shape[0]
+    Lam = gains[0]
+    K_P1 = gains[1]
+    K_D = gains[2]
+    K_obs = gains[3]
+    K_P = gains[4]
+    k_v = gains[5]
+    w = work
+    # reference (Eq. 22) and errors (Eq. 15-17)
+    # the paper's Eq. 22 (5 parameters) or an identification reference (trajectory.kind)
+    r0, r1, r2, r3 = trajectory_joint1_kernel(t, traj)
+    q_d[0] = r0
+    qdot_d[0] = r1
+    qddot_d[0] = r2
+    for j in range(1, nj):
+        q_d[j] = hold[j - 1]
+        qdot_d[j] = 0.0
+        qddot_d[j] = 0.0
+    for j in range(nj):
+        e = q[j] - q_d[j]
+        edot = qdot[j] - qdot_d[j]
+        w[_W_E, j] = e
+        w[_W_EDOT, j] = edot
+        w[_W_QDR, j] = qdot_d[j] - Lam * e
+        w[_W_QDDR, j] = qddot_d[j] - Lam * edot
+        w[_W_S0, j] = edot + Lam * e
+    # the controller's model at the measured state (Dynamics.set_state)
+    for j in range(nj):
+        qpos[qadr[j]] = q[j]
+    for j in range(qvel.shape[0]):
+        qvel[j] = 0.0
+    for j in range(nj):
+        qvel[dadr[j]] = qdot[j]
+    # mj_fwdPosition's parts that H, J-bar and y depend on (not camlight, collision,
+    # constraints, the factorisation of M), then mj_fwdVelocity for actuator_velocity
+    call_md(fns[F_KINEMATICS], m, d)
+    call_md(fns[F_COMPOS], m, d)
+    call_md(fns[F_TENDON], m, d)
+    call_md(fns[F_TRANSMISSION], m, d)
+    call_md(fns[F_CRB], m, d)
+    call_md(fns[F_MAKEM], m, d)
+    call_md(fns[F_FWDVELOCITY], m, d)
+    # H (Dynamics.inertia)
+    call_md_ptr(fns[F_FULLM], m, d, M.ctypes.data)
+    for i in range(nj):
+        for j in range(nj):
+            H_out[i, j] = M[dadr[i], dadr[j]]
+    # C(q, qdot) qdot_r by polarisation (Dynamics.coriolis_times), then G (Dynamics.gravity)
+    any_v = False
+    for j in range(nj):
+        if w[_W_QDR, j] != 0.0 or qdot[j] != 0.0:
+            any_v = True
+    if nj == 1 or not any_v:
+        for j in range(nj):
+            w[_W_C, j] = 0.0
+    else:
+        for j in range(nj):
+            w[_W_V, j] = qdot[j] + w[_W_QDR, j]
+        _bias(fns, m, d, qvel, dadr, w[_W_V], rne, w[_W_CP])
+        for j in range(nj):
+            w[_W_V, j] = qdot[j] - w[_W_QDR, j]
+        _bias(fns, m, d, qvel, dadr, w[_W_V], rne, w[_W_CM])
+        for j in range(nj):
+            w[_W_C, j] = 0.25 * (w[_W_CP, j] - w[_W_CM, j])
+    for j in range(nj):
+        w[_W_V, j] = 0.0
+    _bias(fns, m, d, qvel, dadr, w[_W_V], rne, w[_W_G])
+    # Eq. 14 without friction: H qddot_r + C qdot_r + G - K_P1 e - K_D s0
+    for i in range(nj):
+        hq = 0.0
+        for j in range(nj):
+            hq += H_out[i, j] * w[_W_QDDR, j]
+        w[_W_TAU, i] = (hq + w[_W_C, i] + w[_W_G, i]) - K_P1 * w[_W_E, i] - K_D * w[_W_S0, i]
+    # J-bar (dense rows of the sparse actuator moment), y, ydot
+    for r in range(nc):
+        a = ids[r]
+        for j in range(nj):
+            J[r, j] = 0.0
+        for k in range(rowadr[a], rowadr[a] + rownnz[a]):
+            for j in range(nj):
+                if colind[k] == dadr[j]:
+                    J[r, j] = moment[k]
+        w[_W_Y, r] = act_len[a] - l_min[r]
+        w[_W_YDOT, r] = act_vel[a]
+    for r in range(nc):
+        js = 0.0
+        for j in range(nj):
+            js += J[r, j] * w[_W_S0, j]
+        w[_W_JS0, r] = js
+        w[_W_CORR, r] = K_obs * js
+    # friction observer (Eq. 11-13)
+    if flags[0]:
+        observer_update(z_hat, w[_W_YDOT], w[_W_CORR], T, fric, pdep, p_a, p_b, k_v, f_hat)
+    # J-bar^T f_Hd = tau, plus the friction estimate
+    _solve_transposed(J, w[_W_TAU, :nj], w[_W_FHD, :nc])
+    first = state[0] != 0
+    for r in range(nc):
+        f_hd = w[_W_FHD, r] + f_hat[r]
+        w[_W_FHD, r] = f_hd
+        if flags[1] and not first:
+            rate[r] = (f_hd - f_hd_prev[r]) / T
+        else:
+            rate[r] = 0.0
+        f_hd_prev[r] = f_hd
+    state[0] = 0
+    # Eq. 18: the valve command
+    force_law(w[_W_FHD, :nc], rate, w[_W_Y, :nc], w[_W_YDOT, :nc], p_a, p_b, w[_W_JS0, :nc],
+              K_P, cyl, flags[2], u)
+    for j in range(nj):
+        s0_out[j] = w[_W_S0, j]
+    for r in range(nc):
+        f_hd_out[r] = w[_W_FHD, r]
+        f_hat_out[r] = f_hat[r]
+        z_hat_out[r] = z_hat[r]
 
 
 # --------------------------------------------------------------- controllers
@@ -146,6 +411,11 @@ class CascadeController:
         believed = controller_model_config(cfg)
         # its own MuJoCo model instance, built from what it believes the plant is
         self.arm = build_model(believed)
+        # it only evaluates H, C, G, J-bar, y and ydot of that model, which contacts,
+        # constraints and passive forces never enter: skip computing them (about 1 us a sample)
+        D = mujoco.mjtDisableBit
+        self.arm.model.opt.disableflags |= (D.mjDSBL_CONTACT | D.mjDSBL_CONSTRAINT |
+                                            D.mjDSBL_SPRING | D.mjDSBL_DAMPER)
         self.dyn = Dynamics(self.arm)
         n = self.n_cylinders = self.arm.n_cylinders
         self.n_joints = self.arm.n_joints
@@ -169,50 +439,43 @@ class CascadeController:
         self._f_hd_prev = np.zeros(n)
         self._rate = np.zeros(n)
         self._u = np.zeros(n)
-        self._first = True
+        self._state = np.ones(1, dtype=np.int64)  # [0]: 1 before the first sample
+        self._work = np.zeros((N_WORK_ROWS, max(n, self.n_joints)))
+        self._J = np.zeros((n, self.n_joints))
+        nv = self.arm.model.nv
+        self._rne = np.zeros(nv)
+        self._M = np.zeros((nv, nv))
+        self._traj = np.asarray(trajectory.kernel_params(), dtype=float)
+        self._hold = np.array(trajectory.hold, dtype=float)
+        g = self.g
+        self._gains = np.array([g.Lambda, g.K_P1, g.K_D, g.K_obs, g.K_P, g.k_v], dtype=float)
+        self._flags = np.array([self.compensate, self.use_rate, self.deadzone_inverse],
+                               dtype=np.bool_)
+        d = self.dyn.d
+        tel = self.telemetry
+        # everything cascade_update takes after (t, q, qdot, p_a, p_b), in its order
+        self.kernel_args = (
+            FNS, self.arm.model._address, d._address, d.qpos, d.qvel, d.actuator_length,
+            d.actuator_velocity, d.actuator_moment, d.moment_rownnz, d.moment_rowadr,
+            d.moment_colind, self.arm.qpos_adr, self.arm.dof_adr, self.arm.actuator_ids,
+            self.arm.l_min, self._rne, self._M, self._J, self._traj, self._hold, self._gains,
+            float(self.T), self._flags, self._state, self._z_hat, self._f_hat, self._f_hd_prev,
+            self._rate, self._u, self._work, self.cyl, self.fric, self.pdep,
+            tel.q_desired, tel.qdot_desired, tel.qddot_desired, tel.s0,
+            tel.f_hydraulic_desired, tel.f_friction_estimate, tel.z_estimate, tel.inertia)
+
+    @property
+    def _first(self) -> bool:
+        return bool(self._state[0])
 
     def reset(self, t: float, meas: Measurement) -> None:
         self._z_hat[:] = 0.0
         self._f_hat[:] = 0.0
-        self._first = True
+        self._state[0] = 1
 
     def update(self, t: float, meas: Measurement) -> np.ndarray:
-        g, dyn, tel = self.g, self.dyn, self.telemetry
-        ref = self.traj.evaluate(t, self._ref)
-        q, qdot = meas.q, meas.qdot
-        e = q - ref[0]
-        edot = qdot - ref[1]
-        qdot_r = ref[1] - g.Lambda * e
-        qddot_r = ref[2] - g.Lambda * edot
-        s0 = edot + g.Lambda * e
-        dyn.set_state(q, qdot)
-        H = dyn.inertia()
-        tau = H @ qddot_r + dyn.coriolis_times(qdot, qdot_r) + dyn.gravity() \
-            - g.K_P1 * e - g.K_D * s0
-        J = dyn.jbar()
-        y, ydot = dyn.y(), dyn.ydot()
-        jbar_s0 = J @ s0
-        if self.compensate:
-            observer_update(self._z_hat, ydot, g.K_obs * jbar_s0, self.T, self.fric, self.pdep,
-                            meas.p_a, meas.p_b, g.k_v, self._f_hat)
-        f_hd = np.linalg.solve(J.T, tau) + self._f_hat
-        if self.use_rate and not self._first:
-            np.subtract(f_hd, self._f_hd_prev, out=self._rate)
-            self._rate /= self.T
-        else:
-            self._rate[:] = 0.0
-        self._first = False
-        self._f_hd_prev[:] = f_hd
-        force_law(f_hd, self._rate, y, ydot, meas.p_a, meas.p_b, jbar_s0, g.K_P, self.cyl,
-                  self.deadzone_inverse, self._u)
-        tel.q_desired[:] = ref[0]
-        tel.qdot_desired[:] = ref[1]
-        tel.qddot_desired[:] = ref[2]
-        tel.s0[:] = s0
-        tel.f_hydraulic_desired[:] = f_hd
-        tel.f_friction_estimate[:] = self._f_hat
-        tel.z_estimate[:] = self._z_hat
-        tel.inertia[:] = H
+        """Eq. 14-18 at the measurement ``meas`` (see :func:`cascade_update`)."""
+        cascade_update(float(t), meas.q, meas.qdot, meas.p_a, meas.p_b, *self.kernel_args)
         return self._u
 
 
@@ -314,4 +577,5 @@ def make_controller(cfg: Config, trajectory: PaperTrajectory, arm: ArmModel):
 
 
 __all__ = ["Controller", "CascadeController", "OpenLoopController", "Measurement", "Telemetry",
-           "lyapunov", "make_controller", "observer_update", "force_law"]
+           "lyapunov", "lyapunov_value", "make_controller", "observer_update", "force_law",
+           "cascade_update", "reference_joint1"]

@@ -29,14 +29,16 @@ import mujoco
 import numpy as np
 
 from . import __version__
-from .actuators import OUT_FF, OUT_X, P_MIN, P_S, STROKE, U_MAX, Actuators
+from ._loop import BLOCK_FULL, DONE, KERNEL_FIELDS, NEED_CONTROL, PH_STEP1, run_steps  # noqa: F401
+from ._mjc import FNS
+from .actuators import P_MIN, P_S, STROKE, U_MAX, Actuators
 from .analysis import MetricsAccumulator
 from .config import Config, to_toml
-from .controller import CascadeController, Measurement, lyapunov, make_controller
+from .controller import CascadeController, make_controller
 from .model import ArmModel, Dynamics, build_model
 from .recorders.base import JOINT_FIELDS, SCALAR_FIELDS, TOPICS, LogBlock, Recorder, RunInfo
 from .sensors import Sensors
-from .trajectory import PaperTrajectory
+from .trajectory import make_trajectory
 
 
 class Diverged(RuntimeError):
@@ -82,7 +84,7 @@ class Simulation:
         self.d = mujoco.MjData(self.m)
         self.n_j, self.n_c = arm.n_joints, arm.n_cylinders
         hold = () if cfg.arm.elbow_locked else (cfg.arm.elbow_angle,)
-        self.trajectory = PaperTrajectory(cfg.trajectory, hold)
+        self.trajectory = make_trajectory(cfg, hold)
         self.actuators = Actuators(cfg, self.n_c)
         self.controller = make_controller(cfg, self.trajectory, arm)
         self.sensors = Sensors(cfg.sensors, 1.0 / cfg.controller.rate, self.n_j, self.n_c)
@@ -150,23 +152,47 @@ class Simulation:
         history: list[LogBlock] | None = [] if keep_history else None
         events = {"cavitation_samples": 0, "end_stop_samples": 0, "valve_saturation_samples": 0,
                   "mujoco_warnings": 0}
-        u = np.zeros(n_c)
         dt, ctrl_every, log_every = self.dt, self.ctrl_every, self.log_every
-        ids, qadr, vadr = arm.actuator_ids, arm.qpos_adr, arm.dof_adr
-        l_min = arm.l_min
+        qadr, vadr = arm.qpos_adr, arm.dof_adr
         sensors = self.sensors
         gains = cfg.controller.gains
-        sigma0 = act.fric[0, :, 0]
+        sigma0 = act.fric[0, :, 0].copy()
         is_cascade = isinstance(ctrl, CascadeController)
+        # the paper's controller with ideal sensors runs inside the compiled loop; any
+        # other controller or sensor model is called from Python at each sample
+        inline = type(ctrl) is CascadeController and sensors.ideal
         tel = ctrl.telemetry
+        if inline:
+            u = ctrl._u
+            ctrl_args = ctrl.kernel_args
+            tq, tqd, tqdd = tel.q_desired, tel.qdot_desired, tel.qddot_desired
+            tfhd, tfhat, tzhat, tH = (tel.f_hydraulic_desired, tel.f_friction_estimate,
+                                      tel.z_estimate, tel.inertia)
+        else:
+            u = np.zeros(n_c)
+            ctrl_args = None
+            tq, tqd, tqdd = np.zeros(n_j), np.zeros(n_j), np.zeros(n_j)
+            tfhd, tfhat, tzhat = np.zeros(n_c), np.zeros(n_c), np.zeros(n_c)
+            tH = np.zeros((n_j, n_j))
+        mq, mqd, mpa, mpb = np.zeros(n_j), np.zeros(n_j), np.zeros(n_c), np.zeros(n_c)
+        y_s, ydot_s = np.zeros(n_c), np.zeros(n_c)
+        step_args = (
+            FNS, m._address, d._address, d.qpos, d.qvel, d.actuator_length, d.actuator_velocity,
+            d.ctrl, d.xpos, d.xquat, d.site_xpos, qadr, vadr, arm.actuator_ids, arm.l_min,
+            act.kernel_args(), act.p_a, act.p_b, act.u_s, act.z, act.out, act.A_a.copy(),
+            act.A_b.copy(), u, mq, mqd, mpa, mpb, ctrl_args, tq, tqd, tqdd, tfhd, tfhat, tzhat,
+            tH, float(gains.Lambda), float(gains.K_P1), float(gains.K_obs), sigma0, is_cascade,
+            buf.data, buf.time_ns, buf.col, buf.poses["body_xpos"], buf.poses["body_xquat"],
+            buf.poses["site_xpos"])
+        n_steps = self.n_steps
         env = self.envelope
-        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
-        act_len, act_vel, ctrl_arr = d.actuator_length, d.actuator_velocity, d.ctrl
         status, reason = "ok", None
         wall0 = time.perf_counter()
-        t = 0.0
+        t = float(d.time)
+        k, phase = 0, PH_STEP1
         warn0 = _warning_count(d)
-        first = True
+        if inline:
+            ctrl.reset(t, None)
 
         def flush():
             if buf.rows == 0:
@@ -179,45 +205,47 @@ class Simulation:
                 history.append(block.copy())
             buf.rows = 0
 
+        def account():
+            events["cavitation_samples"] += buf.count_cavitation(act.cyl[:, P_MIN])
+            events["end_stop_samples"] += buf.count_end_stop(act.cyl[:, STROKE])
+            events["valve_saturation_samples"] += buf.count_saturation(act.cyl[:, U_MAX])
+
         try:
-            for k in range(self.n_steps):
-                step1(m, d)
-                t = d.time
-                y = act_len[ids] - l_min
-                ydot = act_vel[ids]
-                if k % ctrl_every == 0:
-                    q = d.qpos[qadr]
-                    qdot = d.qvel[vadr]
-                    meas = sensors.measure(q, qdot, act.p_a, act.p_b)
-                    if first:
+            while True:
+                code, k, phase, buf.rows, t = run_steps(
+                    k, n_steps, phase, t, dt, ctrl_every, log_every, *step_args, buf.rows,
+                    buf.size, y_s, ydot_s)
+                if t != d.time:  # the kernel's clock mirrors MuJoCo's
+                    raise RuntimeError(f"loop clock {t!r} s != MuJoCo time {d.time!r} s")
+                if code == NEED_CONTROL:
+                    meas = sensors.measure(d.qpos[qadr], d.qvel[vadr], act.p_a, act.p_b)
+                    if k == 0:
                         ctrl.reset(t, meas)
-                        first = False
                     u[:] = ctrl.update(t, meas)
-                ctrl_arr[ids] = act.step(y, ydot, u, dt)
-                if k % log_every == 0:
-                    self._log_row(buf, t, y, ydot, u, meas, tel, sigma0, gains, is_cascade)
-                    if buf.rows == buf.size:
-                        _check_envelope(buf, env, arm, act)
-                        events["cavitation_samples"] += buf.count_cavitation(act.cyl[:, P_MIN])
-                        events["end_stop_samples"] += buf.count_end_stop(act.cyl[:, STROKE])
-                        events["valve_saturation_samples"] += buf.count_saturation(
-                            act.cyl[:, U_MAX])
-                        nw = _warning_count(d) - warn0
-                        if nw > env.max_warnings:
-                            raise Diverged(f"MuJoCo reported {nw} warning(s) at t = {t:.3f} s "
-                                           "(unstable or ill-posed simulation)")
-                        flush()
-                        if progress is not None:
-                            progress(t, cfg.simulation.duration)
-                        if should_stop is not None and should_stop():
-                            raise Interrupted(f"stopped at t = {t:.3f} s")
-                step2(m, d)
+                    mq[:], mqd[:], mpa[:], mpb[:] = meas.q, meas.qdot, meas.p_a, meas.p_b
+                    tq[:], tqd[:], tqdd[:] = tel.q_desired, tel.qdot_desired, tel.qddot_desired
+                    if is_cascade:
+                        tfhd[:], tfhat[:] = tel.f_hydraulic_desired, tel.f_friction_estimate
+                        tzhat[:], tH[:] = tel.z_estimate, tel.inertia
+                    continue
+                if code == DONE:
+                    break
+                # a full block
+                _check_envelope(buf, env, arm, act)
+                account()
+                nw = _warning_count(d) - warn0
+                if nw > env.max_warnings:
+                    raise Diverged(f"MuJoCo reported {nw} warning(s) at t = {t:.3f} s "
+                                   "(unstable or ill-posed simulation)")
+                flush()
+                if progress is not None:
+                    progress(t, cfg.simulation.duration)
+                if should_stop is not None and should_stop():
+                    raise Interrupted(f"stopped at t = {t:.3f} s")
             # final partial block
             if buf.rows:
                 _check_envelope(buf, env, arm, act)
-                events["cavitation_samples"] += buf.count_cavitation(act.cyl[:, P_MIN])
-                events["end_stop_samples"] += buf.count_end_stop(act.cyl[:, STROKE])
-                events["valve_saturation_samples"] += buf.count_saturation(act.cyl[:, U_MAX])
+                account()
                 flush()
             t = d.time
         except Diverged as e:
@@ -236,54 +264,9 @@ class Simulation:
                          t_end=float(t), wall_time=time.perf_counter() - wall0, history=hist,
                          joint_names=arm.joint_names, cylinder_names=arm.cylinder_names)
 
-    def _log_row(self, buf, t, y, ydot, u, meas: Measurement, tel, sigma0, gains, is_cascade):
-        d, arm, act = self.d, self.arm, self.actuators
-        r = buf.rows
-        buf.time_ns[r] = int(round(t * 1e9))
-        q = d.qpos[arm.qpos_adr]
-        qdot = d.qvel[arm.dof_adr]
-        a, c, s = buf.arm, buf.cyl, buf.ctl
-        a["q"][r] = q
-        a["qdot"][r] = qdot
-        a["q_desired"][r] = tel.q_desired
-        a["qdot_desired"][r] = tel.qdot_desired
-        a["qddot_desired"][r] = tel.qddot_desired
-        e = q - tel.q_desired
-        a["q_error"][r] = e
-        a["qdot_error"][r] = qdot - tel.qdot_desired
-        s0 = (qdot - tel.qdot_desired) + self.cfg.controller.gains.Lambda * e
-        a["s0"][r] = s0
-        c["y"][r] = y
-        c["ydot"][r] = ydot
-        c["p_a"][r] = act.p_a
-        c["p_b"][r] = act.p_b
-        f_h = act.A_a * act.p_a - act.A_b * act.p_b
-        c["f_hydraulic"][r] = f_h
-        c["f_friction"][r] = act.out[:, OUT_FF]
-        c["z"][r] = act.z
-        c["valve_command"][r] = u
-        c["spool"][r] = act.u_s
-        c["opening"][r] = act.out[:, OUT_X]
-        s["f_hydraulic_desired"][r] = tel.f_hydraulic_desired
-        s["f_friction_estimate"][r] = tel.f_friction_estimate
-        s["z_estimate"][r] = tel.z_estimate
-        s["measured_q"][r] = meas.q
-        s["measured_qdot"][r] = meas.qdot
-        s["measured_p_a"][r] = meas.p_a
-        s["measured_p_b"][r] = meas.p_b
-        if is_cascade:
-            s["lyapunov_V"][r] = lyapunov(tel.inertia, s0, e, act.z - tel.z_estimate,
-                                          f_h - tel.f_hydraulic_desired, gains, sigma0)
-        else:
-            s["lyapunov_V"][r] = 0.0
-        buf.poses["body_xpos"][r] = d.xpos
-        buf.poses["body_xquat"][r] = d.xquat
-        buf.poses["site_xpos"][r] = d.site_xpos
-        buf.rows = r + 1
-
 
 def _warning_count(d) -> int:
-    return int(sum(w.number for w in d.warning))
+    return int(d.warning.number.sum())
 
 
 def _check_envelope(buf: _LogBuffer, env: _Envelope, arm: ArmModel, act: Actuators) -> None:
@@ -308,19 +291,40 @@ def _check_envelope(buf: _LogBuffer, env: _Envelope, arm: ArmModel, act: Actuato
 
 
 class _LogBuffer:
-    """Preallocated columns for ``size`` log rows."""
+    """Preallocated log rows: one (size, columns) array; the fields are views of its columns.
+
+    ``arm``, ``cyl``, ``ctl``: field -> (size, n) or (size,) view; ``col``: the first column
+    of each field of :data:`hydrocascade._loop.KERNEL_FIELDS` (the compiled loop writes a
+    row in place).
+    """
 
     def __init__(self, size: int, n_j: int, n_c: int, nbody: int, nsite: int):
         self.size = size
         self.rows = 0
         self.time_ns = np.zeros(size, dtype=np.int64)
+        start: dict[tuple[str, str], int] = {}
+        width: dict[tuple[str, str], int] = {}
+        ncol = 0
+        for topic, fields_ in TOPICS.items():
+            for f in fields_:
+                w = 1 if f in SCALAR_FIELDS else (n_j if f in JOINT_FIELDS else n_c)
+                start[(topic, f)], width[(topic, f)] = ncol, w
+                ncol += w
+        unfilled = set(start) - set(KERNEL_FIELDS)
+        if unfilled:
+            raise RuntimeError(f"log fields the loop kernel does not fill: {sorted(unfilled)}")
+        self.data = np.zeros((size, ncol))
+        self.col = np.array([start[key] for key in KERNEL_FIELDS], dtype=np.int64)
 
-        def cols(topic, n_for):
-            return {f: np.zeros(size) if f in SCALAR_FIELDS else
-                    np.zeros((size, n_j if f in JOINT_FIELDS else n_c)) for f in TOPICS[topic]}
-        self.arm = cols("/arm/state", None)
-        self.cyl = cols("/cylinder/state", None)
-        self.ctl = cols("/controller/state", None)
+        def cols(topic):
+            out = {}
+            for f in TOPICS[topic]:
+                c, w = start[(topic, f)], width[(topic, f)]
+                out[f] = self.data[:, c] if f in SCALAR_FIELDS else self.data[:, c:c + w]
+            return out
+        self.arm = cols("/arm/state")
+        self.cyl = cols("/cylinder/state")
+        self.ctl = cols("/controller/state")
         self.poses = {"body_xpos": np.zeros((size, nbody, 3)),
                       "body_xquat": np.zeros((size, nbody, 4)),
                       "site_xpos": np.zeros((size, nsite, 3))}

@@ -1,0 +1,150 @@
+"""MuJoCo's C functions called from compiled kernels, without the Python bindings in between.
+
+The simulation loop and the controller run as numba kernels (``hydrocascade._loop``,
+``hydrocascade.controller.cascade_update``); they advance MuJoCo by calling the same C
+functions the bindings call (``mj_step1``, ``mj_step2``, ``mj_fwdPosition``, ...) on the
+same ``mjModel*`` / ``mjData*`` (``MjModel._address``, ``MjData._address``). Arrays of
+the ``MjData`` (``d.qpos``, ``d.actuator_length``, ...) are numpy views of MuJoCo's own
+memory, so a kernel reads what ``mj_step1`` just computed and writes ``ctrl`` in place.
+
+Function addresses are runtime arguments (the ``FNS`` table, an int64 array), never
+constants baked into the compiled code, so the kernels stay cacheable on disk
+(``cache=True``). With numba absent or ``NUMBA_DISABLE_JIT=1`` the very same kernels run
+as plain Python and these helpers call through ``ctypes`` instead.
+
+Helpers (``fn`` is ``FNS[...]``, ``m``/``d`` the struct addresses as integers):
+
+* ``call_md(fn, m, d)``: ``void f(const mjModel*, mjData*)`` (mj_step1, mj_fwdPosition, ...);
+* ``call_md_int_ptr(fn, m, d, flag, ptr)``: ``void f(m, d, int, mjtNum*)`` (mj_rne);
+* ``call_md_ptr(fn, m, d, ptr)``: ``void f(m, d, mjtNum*)`` (mj_fullM).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import glob
+import os
+
+import mujoco
+import numpy as np
+
+from ._jit import HAVE_NUMBA
+
+__all__ = ["FNS", "F_STEP1", "F_STEP2", "F_FWDPOSITION", "F_FWDVELOCITY", "F_COMVEL", "F_RNE",
+           "F_FULLM", "call_md", "call_md_int_ptr", "call_md_ptr", "jit_enabled"]
+
+_NAMES = ("mj_step1", "mj_step2", "mj_fwdPosition", "mj_fwdVelocity", "mj_comVel", "mj_rne",
+          "mj_fullM", "mj_step", "mj_kinematics", "mj_comPos", "mj_tendon", "mj_transmission",
+          "mj_crb", "mj_makeM")
+(F_STEP1, F_STEP2, F_FWDPOSITION, F_FWDVELOCITY, F_COMVEL, F_RNE, F_FULLM, F_STEP,
+ F_KINEMATICS, F_COMPOS, F_TENDON, F_TRANSMISSION, F_CRB, F_MAKEM) = range(len(_NAMES))
+
+
+def _library() -> ctypes.CDLL:
+    """The libmujoco the bindings loaded (same file, so the same loaded image)."""
+    here = os.path.dirname(mujoco.__file__)
+    found = sorted(glob.glob(os.path.join(here, "libmujoco.so*")) +
+                   glob.glob(os.path.join(here, "libmujoco*.dylib")) +
+                   glob.glob(os.path.join(here, "mujoco*.dll")))
+    if not found:  # pragma: no cover - depends on the wheel layout
+        raise ImportError(f"libmujoco not found next to {mujoco.__file__}")
+    return ctypes.CDLL(found[0])
+
+
+_LIB = _library()
+#: addresses of the C functions, indexed by the F_* constants
+FNS = np.array([ctypes.cast(getattr(_LIB, n), ctypes.c_void_p).value for n in _NAMES],
+               dtype=np.int64)
+
+
+def jit_enabled() -> bool:
+    if not HAVE_NUMBA:
+        return False
+    from numba.core import config
+
+    return not config.DISABLE_JIT
+
+
+_VP = ctypes.c_void_p
+_PY_MD = ctypes.CFUNCTYPE(None, _VP, _VP)
+_PY_MDIP = ctypes.CFUNCTYPE(None, _VP, _VP, ctypes.c_int, _VP)
+_PY_MDP = ctypes.CFUNCTYPE(None, _VP, _VP, _VP)
+
+
+def _py_call_md(fn, m, d):
+    _PY_MD(int(fn))(int(m), int(d))
+
+
+def _py_call_md_int_ptr(fn, m, d, flag, ptr):
+    _PY_MDIP(int(fn))(int(m), int(d), int(flag), int(ptr))
+
+
+def _py_call_md_ptr(fn, m, d, ptr):
+    _PY_MDP(int(fn))(int(m), int(d), int(ptr))
+
+
+if jit_enabled():
+    from llvmlite import ir
+    from numba import types
+    from numba.extending import intrinsic
+
+    def _ints(*tys) -> bool:
+        return all(isinstance(t, types.Integer) for t in tys)
+
+    def _as_i64(builder, context, ty, val):
+        return context.cast(builder, val, ty, types.int64)
+
+    @intrinsic
+    def call_md(typingctx, fn, m, d):
+        if not _ints(fn, m, d):
+            return None
+        sig = types.void(fn, m, d)
+
+        def codegen(context, builder, signature, args):
+            vp = ir.IntType(8).as_pointer()
+            fnty = ir.FunctionType(ir.VoidType(), [vp, vp])
+            a = [_as_i64(builder, context, t, v) for t, v in zip(signature.args, args, strict=True)]
+            f = builder.inttoptr(a[0], fnty.as_pointer())
+            builder.call(f, [builder.inttoptr(a[1], vp), builder.inttoptr(a[2], vp)])
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    @intrinsic
+    def call_md_int_ptr(typingctx, fn, m, d, flag, ptr):
+        if not _ints(fn, m, d, flag, ptr):
+            return None
+        sig = types.void(fn, m, d, flag, ptr)
+
+        def codegen(context, builder, signature, args):
+            vp = ir.IntType(8).as_pointer()
+            i32 = ir.IntType(32)
+            fnty = ir.FunctionType(ir.VoidType(), [vp, vp, i32, vp])
+            a = [_as_i64(builder, context, t, v) for t, v in zip(signature.args, args, strict=True)]
+            f = builder.inttoptr(a[0], fnty.as_pointer())
+            builder.call(f, [builder.inttoptr(a[1], vp), builder.inttoptr(a[2], vp),
+                             builder.trunc(a[3], i32), builder.inttoptr(a[4], vp)])
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    @intrinsic
+    def call_md_ptr(typingctx, fn, m, d, ptr):
+        if not _ints(fn, m, d, ptr):
+            return None
+        sig = types.void(fn, m, d, ptr)
+
+        def codegen(context, builder, signature, args):
+            vp = ir.IntType(8).as_pointer()
+            fnty = ir.FunctionType(ir.VoidType(), [vp, vp, vp])
+            a = [_as_i64(builder, context, t, v) for t, v in zip(signature.args, args, strict=True)]
+            f = builder.inttoptr(a[0], fnty.as_pointer())
+            builder.call(f, [builder.inttoptr(a[1], vp), builder.inttoptr(a[2], vp),
+                             builder.inttoptr(a[3], vp)])
+            return context.get_dummy_value()
+
+        return sig, codegen
+else:
+    call_md = _py_call_md
+    call_md_int_ptr = _py_call_md_int_ptr
+    call_md_ptr = _py_call_md_ptr
