@@ -26,7 +26,7 @@ import numpy as np
 
 from .config import Config
 from .model import Dynamics, build_model
-from .trajectory import PaperTrajectory
+from .trajectory import make_trajectory
 
 
 @dataclass
@@ -49,8 +49,10 @@ def reference_kinematics(cfg: Config, samples: int = 2001) -> tuple[np.ndarray, 
     arm = build_model(cfg)
     dyn = Dynamics(arm)
     hold = () if cfg.arm.elbow_locked else (cfg.arm.elbow_angle,)
-    traj = PaperTrajectory(cfg.trajectory, hold)
+    traj = make_trajectory(cfg, hold)
     t_end = max(cfg.trajectory.t_return, cfg.trajectory.t_move)
+    if cfg.trajectory.kind != "paper":  # identification references: the whole run
+        t_end = cfg.simulation.duration
     jmax = np.zeros(arm.n_cylinders)
     vmax = np.zeros(arm.n_cylinders)
     for t in np.linspace(0.0, t_end, samples):
@@ -75,7 +77,7 @@ def evaluate(cfg: Config, ydot_max: float | None = None) -> list[Condition]:
             bound19 = 2.0 * s.sigma0 / (s.sigma1 * J) if s.sigma1 > 0 else math.inf
             out.append(Condition(
                 "Eq. 19", cyl, direction, g.K_obs < bound19, g.K_obs, bound19,
-                f"K_obs = {g.K_obs:g} < 2 sigma0/(sigma1 |J|) = {bound19:.4g} "
+                f"requires K_obs < 2 sigma0/(sigma1 |J|) = {bound19:.4g}, K_obs = {g.K_obs:g} "
                 f"(|J| = {J:.4g} m/rad)"))
             gss = s.F_c + (s.F_s - s.F_c) * math.exp(-(v / s.v_s) ** 2)
             m = 2.0 / math.pi * math.atan(g.k_v * v)
@@ -83,8 +85,9 @@ def evaluate(cfg: Config, ydot_max: float | None = None) -> list[Condition]:
             bound20 = 0.5 * (J * a_max - J * J * g.K_obs) * s.sigma1
             out.append(Condition(
                 "Eq. 20", cyl, direction, g.K_D > bound20, g.K_D, bound20,
-                f"K_D = {g.K_D:g} > 1/2 (|J| A_max - J^2 K_obs) sigma1 = {bound20:.4g} "
-                f"(ydot_max = {v:.4g} m/s, A_max = {a_max:.4g} 1/s)"))
+                f"requires K_D > 1/2 (|J| A_max - J^2 K_obs) sigma1 = {bound20:.4g}, "
+                f"K_D = {g.K_D:g} (ydot_max = {v:.4g} m/s, A_max = {a_max:.4g} 1/s; a "
+                f"sufficient condition, see the N_2 block line)"))
             d11 = g.K_D + J * J * s.sigma1 * g.K_obs
             off = 0.5 * J * s.sigma1 * a_max
             d22 = s.sigma0 * a_max / g.K_obs if g.K_obs > 0 else math.inf
@@ -93,16 +96,17 @@ def evaluate(cfg: Config, ydot_max: float | None = None) -> list[Condition]:
             out.append(Condition(
                 "N_2 block positive definite", cyl, direction, holds, d11 * d22 if
                 math.isfinite(d22) else math.inf, off * off,
-                f"(K_D + J^2 sigma1 K_obs)(sigma0 A_max / K_obs) = "
-                f"{d11 * d22 if math.isfinite(d22) else math.inf:.4g} > (J sigma1 A_max / 2)^2 "
-                f"= {off * off:.4g}"))
+                f"requires (K_D + J^2 sigma1 K_obs)(sigma0 A_max / K_obs) > (J sigma1 A_max / 2)^2"
+                f" = {off * off:.4g}, left side = "
+                f"{d11 * d22 if math.isfinite(d22) else math.inf:.4g}"))
             if s.F_s > s.F_c:
                 pb = s.sigma2 * s.F_c / (s.F_s - s.F_c)
             else:
                 pb = math.inf
             out.append(Condition(
                 "LuGre passivity", cyl, direction, s.sigma1 <= pb, s.sigma1, pb,
-                f"sigma1 = {s.sigma1:g} <= sigma2 F_c/(F_s - F_c) = {pb:.4g} N s/m"))
+                f"requires sigma1 <= sigma2 F_c/(F_s - F_c) = {pb:.4g} N s/m, "
+                f"sigma1 = {s.sigma1:g} N s/m"))
     return out
 
 
