@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from urllib.parse import quote
@@ -78,27 +80,34 @@ def _wait_listening(proc: subprocess.Popen, host: str, ports: list[int], timeout
 
 
 def serve_web(path: str | os.PathLike, port: int = 9090, web_port: int = 9091, *,
-              wait_s: float = 30.0, quiet: bool = True) -> tuple[subprocess.Popen, str]:
+              wait_s: float = 30.0, quiet: bool = True,
+              new_session: bool = True) -> tuple[subprocess.Popen, str]:
     """Serves the recording to rerun's web viewer on 127.0.0.1; returns (process, URL).
 
     Runs ``rerun RUN.rrd --serve-web --bind 127.0.0.1 --port PORT
     --web-viewer-port WEB_PORT`` (gRPC proxy on ``port``, the viewer's web page
     on ``web_port``) and waits (at most ``wait_s``) until both ports accept
-    connections. The caller owns the process: ``terminate()`` it when done (it
-    runs in its own session, so ``os.killpg`` reaches it too).
+    connections. The caller owns the process: ``terminate()`` it when done
+    (with ``new_session`` it runs in its own session, so ``os.killpg`` reaches
+    it and a terminal's Ctrl-C does not).
     """
     rrd = resolve_recording(path)
     cmd = [*rerun_command(), str(rrd), "--serve-web", "--bind", BIND,
            "--port", str(int(port)), "--web-viewer-port", str(int(web_port))]
     out = subprocess.DEVNULL if quiet else None
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=out,
-                            start_new_session=True)
+                            start_new_session=new_session)
     try:
         _wait_listening(proc, BIND, [int(web_port), int(port)], wait_s)
     except BaseException:
         _stop(proc)
         raise
     return proc, web_viewer_url(port, web_port)
+
+
+def _exit_code(code: int) -> int:
+    """A process exit status: 128 + N for a child killed by signal N."""
+    return 128 - code if code < 0 else code
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 5.0) -> int:
@@ -119,8 +128,9 @@ def replay(path: str | os.PathLike, web: bool = False, port: int = 9090, web_por
     ``web=False``: the native viewer (needs a display and a GPU); returns its
     exit code. ``web=True``: serves the recording on 127.0.0.1 (gRPC ``port``,
     web page ``web_port``), prints the URL (opens it in the default browser
-    with ``open_browser``) and blocks until Ctrl-C, then stops the server and
-    returns 0 (or the server's exit code if it stopped by itself).
+    with ``open_browser``) and blocks until Ctrl-C (or SIGTERM), then stops the
+    server and returns 0 (or the server's exit status if it stopped by itself,
+    128 + N when killed by signal N).
     Raises FileNotFoundError for a missing recording.
     """
     rrd = resolve_recording(path)
@@ -132,19 +142,27 @@ def replay(path: str | os.PathLike, web: bool = False, port: int = 9090, web_por
         if code != 0:
             print(f"rerun viewer exited with code {code}; without a display or GPU use the "
                   f"web viewer: hydrocascade replay {rrd} --web", file=sys.stderr)
-        return int(code)
-    proc, url = serve_web(rrd, port=port, web_port=web_port, quiet=False)
+        return _exit_code(int(code))
+    # same process group as this one: a terminal's Ctrl-C reaches the server as well
+    proc, url = serve_web(rrd, port=port, web_port=web_port, quiet=False, new_session=False)
     print(f"Serving {rrd} to the rerun web viewer (127.0.0.1 only). Open:\n  {url}\n"
           "Press Ctrl-C to stop.", flush=True)
     if open_browser:
         import webbrowser
 
         webbrowser.open(url)
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        def _on_term(signum, frame):
+            raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGTERM, _on_term)
     try:
-        code = proc.wait()
-        return int(code)
+        return _exit_code(int(proc.wait()))
     except KeyboardInterrupt:
         _stop(proc)
         return 0
     finally:
         _stop(proc)
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
