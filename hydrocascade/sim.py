@@ -21,9 +21,10 @@ pure function of its configuration: ``Simulation(cfg).run()``.
 from __future__ import annotations
 
 import datetime as _dt
+import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -64,13 +65,42 @@ class RunResult:
     cylinder_names: tuple = ()
 
 
+class _OutOfEnvelope(Diverged):
+    """Raised by the envelope check of a block (that block's events are already counted)."""
+
+
 @dataclass
 class _Envelope:
-    """Limits beyond which a run is stopped as diverged."""
+    """Limits beyond which a run is stopped as diverged, and the end-stop contacts so far.
+
+    A piston that arrives at an end stop (y <= 0 or y >= stroke) is a contact, counted;
+    one that arrives faster than ``impact_speed`` (the larger |dy/dt| of the sample
+    before and the first sample at the stop) was driven hard into it: diverged.
+    """
 
     p_max: float
-    y_overtravel: float = 0.005  # m beyond an end stop: "driven hard into the stop"
+    impact_speed: float = math.inf  # m/s (simulation.max_end_stop_speed)
+    y_overtravel: float = 0.005  # m beyond an end stop: the stop itself gave way
     max_warnings: int = 0
+    # state across blocks (reset at the start of every run)
+    last_time_ns: int = -1
+    prev_contact: np.ndarray | None = None
+    prev_ydot: np.ndarray | None = None
+    contacts: int = 0
+    max_speed: float = 0.0
+    # events of rows that the loop did not count (the block that diverged)
+    extra: dict = field(default_factory=dict)
+
+    def reset(self) -> _Envelope:
+        self.last_time_ns, self.prev_contact, self.prev_ydot = -1, None, None
+        self.contacts, self.max_speed, self.extra = 0, 0.0, {}
+        return self
+
+    def merge_into(self, events: dict) -> None:
+        for k, v in self.extra.items():
+            events[k] = events.get(k, 0) + v
+        events["end_stop_contacts"] = self.contacts
+        events["end_stop_max_speed"] = self.max_speed
 
 
 class Simulation:
@@ -93,7 +123,8 @@ class Simulation:
         self.ctrl_every = int(round(1.0 / (cfg.controller.rate * dt)))
         self.log_every = int(round(1.0 / (cfg.logging.rate * dt)))
         self.n_steps = int(round(cfg.simulation.duration / dt))
-        self.envelope = _Envelope(p_max=2.0 * cfg.valve.supply_pressure + 1e6)
+        self.envelope = _Envelope(p_max=2.0 * cfg.valve.supply_pressure + 1e6,
+                                  impact_speed=cfg.simulation.max_end_stop_speed)
         self._truth = Dynamics(arm)  # for the equilibrium and the Lyapunov function's H
         self._initialise()
 
@@ -108,6 +139,13 @@ class Simulation:
         self._truth.set_state(q0, np.zeros(self.n_j))
         tau_g = self._truth.gravity()
         J = self._truth.jbar()
+        if not (np.all(np.isfinite(J)) and np.linalg.svd(J, compute_uv=False).min() > 1e-9):
+            from .config import ConfigError
+            raise ConfigError(
+                f"at the initial pose (trajectory.q_start = {self.cfg.trajectory.q_start} rad, "
+                f"arm.elbow_angle) the cylinders have no moment arm about the joints (J-bar = "
+                f"dy/dq = {np.array2string(J, precision=4)} m/rad): they can neither hold nor "
+                "move the arm (a dead point of the mount geometry, arm.mount1 / arm.mount2)")
         f = np.linalg.solve(J.T, tau_g)
         p_a, p_b = self.actuators.equilibrium_pressures(f)
         y = arm.y(d)
@@ -185,7 +223,7 @@ class Simulation:
             buf.data, buf.time_ns, buf.col, buf.poses["body_xpos"], buf.poses["body_xquat"],
             buf.poses["site_xpos"])
         n_steps = self.n_steps
-        env = self.envelope
+        env = self.envelope.reset()
         status, reason = "ok", None
         wall0 = time.perf_counter()
         t = float(d.time)
@@ -252,13 +290,20 @@ class Simulation:
             status, reason = "diverged", str(e)
             buf.trim_finite()
             flush()
+        except (ArithmeticError, np.linalg.LinAlgError) as e:  # e.g. a division by zero
+            status = "diverged"
+            reason = f"numerical failure at t = {t:.4f} s ({type(e).__name__}: {e})"
+            _account_unchecked(buf, env, act)
+            flush()
         except Interrupted as e:
             status, reason = "interrupted", str(e)
             flush()
         except KeyboardInterrupt:
             status, reason = "interrupted", f"interrupted at t = {t:.3f} s"
+            _account_unchecked(buf, env, act)
             flush()
         events["mujoco_warnings"] = _warning_count(d) - warn0
+        env.merge_into(events)
         hist = _concat(history, arm) if history is not None else None
         return RunResult(status=status, reason=reason, metrics=metrics.result(), events=events,
                          t_end=float(t), wall_time=time.perf_counter() - wall0, history=hist,
@@ -269,25 +314,97 @@ def _warning_count(d) -> int:
     return int(d.warning.number.sum())
 
 
-def _check_envelope(buf: _LogBuffer, env: _Envelope, arm: ArmModel, act: Actuators) -> None:
+def _finite_rows(buf: _LogBuffer) -> int:
+    """The number of leading rows of the block whose every logged value is finite."""
     r = buf.rows
-    for topic, fields_ in (("arm", buf.arm), ("cyl", buf.cyl)):
-        for name, arr in fields_.items():
-            if not np.all(np.isfinite(arr[:r])):
-                k = int(np.argmin(np.all(np.isfinite(arr[:r].reshape(r, -1)), axis=1)))
-                raise Diverged(f"non-finite {name} at t = {buf.time_ns[k] * 1e-9:.4f} s")
+    ok = np.ones(r, dtype=bool)
+    for group in (buf.arm, buf.cyl, buf.ctl):
+        for arr in group.values():
+            ok &= np.all(np.isfinite(arr[:r].reshape(r, -1)), axis=1)
+    return r if ok.all() else int(np.argmin(ok))
+
+
+def _count_extra(buf: _LogBuffer, env: _Envelope, act: Actuators, rows: int) -> None:
+    """Count the events of the first ``rows`` rows into ``env.extra`` (rows the loop skips)."""
+    r = buf.rows
+    buf.rows = rows
+    try:
+        for key, n in (("cavitation_samples", buf.count_cavitation(act.cyl[:, P_MIN])),
+                       ("end_stop_samples", buf.count_end_stop(act.cyl[:, STROKE])),
+                       ("valve_saturation_samples", buf.count_saturation(act.cyl[:, U_MAX]))):
+            env.extra[key] = env.extra.get(key, 0) + n
+    finally:
+        buf.rows = r
+
+
+def _account_unchecked(buf: _LogBuffer, env: _Envelope, act: Actuators) -> None:
+    """Rows logged but not yet checked (a run stopped mid-block): keep the finite ones,
+    count their events; end-stop contacts are not tracked for them."""
+    buf.rows = _finite_rows(buf)
+    _count_extra(buf, env, act, buf.rows)
+
+
+def _check_envelope(buf: _LogBuffer, env: _Envelope, arm: ArmModel, act: Actuators) -> None:
+    """Stop the run (:class:`Diverged`) if the block leaves the physical envelope.
+
+    Checks, in order: every logged value finite (a NaN is never passed on: MuJoCo's
+    auto-reset is disabled by the model builder, and a clock that goes backwards is
+    caught here as well); chamber pressures within ``p_max``; arrivals at an end stop
+    no faster than ``impact_speed`` (each arrival is counted); no piston more than
+    ``y_overtravel`` beyond a stop. When it raises, the events of the rows the run
+    keeps (the finite ones) are counted into ``env.extra``.
+    """
+    r = buf.rows
+    if r == 0:
+        return
+    t_ns = buf.time_ns[:r]
+    keep = _finite_rows(buf)
+
+    def stop(msg: str, rows: int = r):
+        _count_extra(buf, env, act, min(rows, keep))
+        raise _OutOfEnvelope(msg)
+
+    if keep < r:
+        for group in (buf.arm, buf.cyl, buf.ctl):
+            for name, arr in group.items():
+                if not np.all(np.isfinite(arr[keep].reshape(-1))):
+                    stop(f"non-finite {name} at t = {t_ns[keep] * 1e-9:.4f} s")
+    if t_ns[0] <= env.last_time_ns or np.any(np.diff(t_ns) <= 0):
+        stop(f"the simulation clock went backwards near t = {t_ns[0] * 1e-9:.4f} s "
+             "(MuJoCo reset its state)")
+    env.last_time_ns = int(t_ns[-1])
     for name in ("p_a", "p_b"):
         p = buf.cyl[name][:r]
         if np.any(np.abs(p) > env.p_max):
             k = int(np.argmax(np.any(np.abs(p) > env.p_max, axis=1)))
-            raise Diverged(f"{name} = {p[k].max():.4g} Pa at t = {buf.time_ns[k] * 1e-9:.4f} s, "
-                           f"far beyond supply ({act.cyl[0, P_S]:.4g} Pa)")
-    y = buf.cyl["y"][:r]
+            stop(f"{name} = {p[k].max():.4g} Pa at t = {t_ns[k] * 1e-9:.4f} s, "
+                 f"far beyond supply ({act.cyl[0, P_S]:.4g} Pa)")
+    y, ydot = buf.cyl["y"][:r], buf.cyl["ydot"][:r]
+    at_stop = (y <= 0.0) | (y >= arm.stroke)
+    prev_c = np.zeros(y.shape[1], dtype=bool) if env.prev_contact is None else env.prev_contact
+    prev_v = ydot[0] if env.prev_ydot is None else env.prev_ydot
+    before_c = np.vstack([prev_c[None, :], at_stop[:-1]])
+    before_v = np.vstack([prev_v[None, :], ydot[:-1]])
+    arrive = at_stop & ~before_c
+    if np.any(arrive):
+        # speed toward the stop, on the sample before and the first sample at it
+        toward = np.where(y <= 0.0, -1.0, 1.0)
+        speed = np.maximum(toward * before_v, toward * ydot) * arrive
+        env.contacts += int(arrive.sum())
+        env.max_speed = max(env.max_speed, float(speed.max()))
+        fast = speed > env.impact_speed
+        if np.any(fast):
+            k, i = (int(x[0]) for x in np.nonzero(fast))
+            side = "retracted" if y[k, i] <= 0.0 else "extended"
+            stop(f"{arm.cylinder_names[i]} driven hard into its {side} end stop: it arrived "
+                 f"at {speed[k, i]:.3g} m/s at t = {t_ns[k] * 1e-9:.4f} s (more than "
+                 f"simulation.max_end_stop_speed = {env.impact_speed:g} m/s)")
+    env.prev_contact, env.prev_ydot = at_stop[-1].copy(), ydot[-1].copy()
     over = (y < -env.y_overtravel) | (y > arm.stroke + env.y_overtravel)
     if np.any(over):
         k = int(np.argmax(np.any(over, axis=1)))
-        raise Diverged(f"cylinder driven {1000 * env.y_overtravel:.0f} mm or more into its end "
-                       f"stop (y = {y[k]} m) at t = {buf.time_ns[k] * 1e-9:.4f} s")
+        stop(f"cylinder driven {1000 * env.y_overtravel:.0f} mm or more into its end "
+             f"stop (y = {y[k]} m) at t = {t_ns[k] * 1e-9:.4f} s")
 
 
 class _LogBuffer:
