@@ -225,6 +225,21 @@ class TrajectoryConfig:
     t_move: float = _p(6.0, "s", "end of the outward motion", gt=0.0)
     t_hold: float = _p(12.0, "s", "end of the hold (start of the return)", gt=0.0)
     t_return: float = _p(18.0, "s", "end of the return", gt=0.0)
+    kind: str = _p("paper", "-", "reference of joint 1: the paper's Eq. 22 (paper); or joint 1 "
+                   "moved so that cylinder 1 runs at the constant speed ydot (cylinder_velocity) "
+                   "or oscillates about its start stroke (cylinder_sine), from q_start "
+                   "(identification experiments, docs/identification.md)",
+                   choices=["paper", "cylinder_velocity", "cylinder_sine"])
+    ydot: float = _p(0.01, "m/s", "cylinder_velocity: cylinder 1 speed (signed, + extends), "
+                     "not 0", ge=-1.0, le=1.0)
+    t_ramp: float = _p(0.5, "s", "cylinder_*: smooth (septic) ramp of the speed, or of the "
+                       "sine's amplitude, from rest", gt=0.0, le=1e4)
+    t_constant: float = _p(5.0, "s", "cylinder_velocity: time at constant speed, then a ramp "
+                           "down over t_ramp and a hold", ge=0.0, le=1e6)
+    amplitude: float = _p(5e-5, "m", "cylinder_sine: amplitude of the stroke excursion",
+                          ge=0.0, le=0.1)
+    frequency: float = _p(1.0, "Hz", "cylinder_sine: frequency of the excursion", gt=0.0,
+                          le=1e3)
 
 
 # ---------------------------------------------------------------------- sensors
@@ -257,10 +272,6 @@ class SimulationConfig:
                                  ge=1, le=1000, integer=True)
     integrator: str = _p("implicitfast", "-", "MuJoCo integrator",
                          choices=["Euler", "implicit", "implicitfast"])
-    max_end_stop_speed: float = _p(
-        0.3, "m/s", "a piston arriving at an end stop faster than this ends the run as "
-        "diverged (driven hard into the stop: a cylinder without end cushioning would be "
-        "damaged); slower arrivals are counted as end-stop contacts", gt=0.0, le=100.0)
 
 
 @dataclass
@@ -456,17 +467,11 @@ def _check(cfg: Config) -> None:
         raise ConfigError(f"trajectory times must satisfy t_move <= t_hold < t_return (a "
                           f"zero-length return would be a step), got t_move = {t.t_move}, "
                           f"t_hold = {t.t_hold}, t_return = {t.t_return} s")
-    for what, length in (("t_move", t.t_move), ("t_return - t_hold", t.t_return - t.t_hold)):
-        if length < 1e-3:
-            raise ConfigError(f"trajectory: {what} = {length:g} s is too short: a motion of less "
-                              "than 1 ms is a step (its derivatives overflow); allowed >= 0.001 s")
+    _check_cylinder_trajectory(cfg)
     _check_scenario(cfg.scenario)
     _check_strokes(cfg)
-    for key, rate in (("controller.rate", cfg.controller.rate), ("logging.rate", cfg.logging.rate)):
-        if not rate * s.timestep >= 1e-12:
-            raise ConfigError(f"{key} = {rate:g} Hz is too low: a sample period of more than "
-                              f"1e12 physics steps of simulation.timestep = {s.timestep:g} s")
-        period = 1.0 / rate
+    ctrl_period = 1.0 / cfg.controller.rate
+    for key, period in (("controller.rate", ctrl_period), ("logging.rate", 1.0 / cfg.logging.rate)):
         ratio = period / s.timestep
         if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
             raise ConfigError(
@@ -486,6 +491,39 @@ def _check(cfg: Config) -> None:
                               f"{', '.join(PLANT_SECTIONS)}) can differ in the controller's model")
     if cfg.controller.model_error:
         controller_model_config(cfg)  # validates keys and values
+
+
+def _check_cylinder_trajectory(cfg: Config) -> None:
+    """A cylinder_* reference must keep cylinder 1 inside its stroke, on one branch of y(q1).
+
+    Cylinder 1's pin length is l(q1)^2 = a^2 + b^2 - 2 a b cos(q1 - base_angle) (law of
+    cosines of arm.mount1); the reference inverts it, so l must stay strictly between
+    |a - b| and a + b (where dy/dq1 = 0) and the stroke l - l_min inside [0, stroke].
+    """
+    t = cfg.trajectory
+    if t.kind == "paper":
+        return
+    if t.kind == "cylinder_velocity" and t.ydot == 0.0:
+        raise ConfigError("trajectory.ydot = 0.0 m/s: a cylinder_velocity reference needs a "
+                          "non-zero speed (signed, + extends), allowed -1 .. 1 m/s")
+    m1, stroke = cfg.arm.mount1, cfg.cylinder.stroke
+    a, b = m1.base_distance, m1.eye_distance
+    l0 = math.sqrt(max(a * a + b * b - 2.0 * a * b * math.cos(t.q_start - m1.base_angle), 0.0))
+    y0 = l0 - m1.l_min
+    if t.kind == "cylinder_velocity":
+        ends = (y0, y0 + t.ydot * (t.t_ramp + t.t_constant))
+        what = (f"ydot = {t.ydot} m/s for t_ramp + t_constant = {t.t_ramp + t.t_constant} s "
+                f"moves it to y = {ends[1]:.4f} m")
+    else:
+        ends = (y0 - t.amplitude, y0 + t.amplitude)
+        what = f"amplitude = {t.amplitude} m spans y = {ends[0]:.4f} .. {ends[1]:.4f} m"
+    lo, hi = min(ends), max(ends)
+    l_lo, l_hi = abs(a - b), a + b
+    if lo < 0.0 or hi > stroke or lo + m1.l_min <= l_lo or hi + m1.l_min >= l_hi:
+        raise ConfigError(
+            f"trajectory (kind = {t.kind!r}): q_start = {t.q_start} rad puts cylinder 1 at "
+            f"y = {y0:.4f} m and {what}: the reference must stay inside the stroke "
+            f"[0, {stroke}] m (and inside the pin lengths ({l_lo:g}, {l_hi:g}) m of arm.mount1)")
 
 
 _SCENARIO = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
