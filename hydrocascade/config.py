@@ -272,6 +272,10 @@ class SimulationConfig:
                                  ge=1, le=1000, integer=True)
     integrator: str = _p("implicitfast", "-", "MuJoCo integrator",
                          choices=["Euler", "implicit", "implicitfast"])
+    max_end_stop_speed: float = _p(
+        0.3, "m/s", "a piston arriving at an end stop faster than this ends the run as "
+        "diverged (driven hard into the stop: a cylinder without end cushioning would be "
+        "damaged); slower arrivals are counted as end-stop contacts", gt=0.0, le=100.0)
 
 
 @dataclass
@@ -468,10 +472,17 @@ def _check(cfg: Config) -> None:
                           f"zero-length return would be a step), got t_move = {t.t_move}, "
                           f"t_hold = {t.t_hold}, t_return = {t.t_return} s")
     _check_cylinder_trajectory(cfg)
+    for what, length in (("t_move", t.t_move), ("t_return - t_hold", t.t_return - t.t_hold)):
+        if length < 1e-3:
+            raise ConfigError(f"trajectory: {what} = {length:g} s is too short: a motion of less "
+                              "than 1 ms is a step (its derivatives overflow); allowed >= 0.001 s")
     _check_scenario(cfg.scenario)
     _check_strokes(cfg)
-    ctrl_period = 1.0 / cfg.controller.rate
-    for key, period in (("controller.rate", ctrl_period), ("logging.rate", 1.0 / cfg.logging.rate)):
+    for key, rate in (("controller.rate", cfg.controller.rate), ("logging.rate", cfg.logging.rate)):
+        if not rate * s.timestep >= 1e-12:
+            raise ConfigError(f"{key} = {rate:g} Hz is too low: a sample period of more than "
+                              f"1e12 physics steps of simulation.timestep = {s.timestep:g} s")
+        period = 1.0 / rate
         ratio = period / s.timestep
         if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
             raise ConfigError(
