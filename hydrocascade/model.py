@@ -151,6 +151,14 @@ def build_spec(cfg: Config) -> mujoco.MjSpec:
     except Exception as e:  # mujoco raises ValueError with the parser's message
         raise ConfigError(f"arm.model = {str(path)!r}: not a valid MJCF ({e})") from None
     _required(spec, repr(arm.model or str(path)), 2)
+    # asset files (meshes, textures) resolve against the model file's directory: make that
+    # absolute, so that the MJCF written into the logs (spec.to_xml) compiles from a string
+    if any(len(getattr(spec, kind, ())) for kind in ("meshes", "textures", "hfields", "skins")):
+        base = path.resolve().parent
+        for attr in ("meshdir", "texturedir"):
+            d = getattr(spec, attr, "") or ""
+            if not Path(d).is_absolute():
+                setattr(spec, attr, str(base / d))
 
     spec.option.timestep = cfg.simulation.timestep
     # a NaN in the state must stop the run as diverged, not reset it silently to t = 0

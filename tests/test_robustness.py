@@ -413,6 +413,55 @@ def test_nan_from_the_plant_is_reported(tmp_path):
     assert all(np.all(np.isfinite(a)) for t in log.topics.values() for a in t.values())
 
 
+def test_mujoco_warnings_go_into_the_reason_not_into_the_cwd(tmp_path, cwd):
+    """MuJoCo's warning text ends up in the diverged reason; no MUJOCO_LOG.TXT appears."""
+    import hydrocascade.runner as runner_mod
+    real = runner_mod.Simulation
+
+    class Poisoned(real):
+        def run(self, *a, progress=None, **kw):
+            def prog(t, total):
+                if t > 0.2:
+                    self.d.qvel[:] = np.nan
+            return super().run(*a, progress=prog, **kw)
+
+    runner_mod.Simulation = Poisoned
+    try:
+        outcome = run_to_directory(load_config(None, ["simulation.duration=1.0"]),
+                                   tmp_path / "run", rerun=False, handle_signals=False)
+    finally:
+        runner_mod.Simulation = real
+    assert outcome.exit_code == 3
+    assert "non-finite" in outcome.result.reason and "(MuJoCo: Nan, Inf" in outcome.result.reason
+    assert outcome.result.events["mujoco_warnings"] > 0
+    assert load_run(tmp_path / "run" / "run.mcap").reason == outcome.result.reason
+    assert list(cwd.iterdir()) == []
+
+
+def test_own_mjcf_with_mesh_assets(tmp_path, cwd, capsys):
+    """A user's MJCF with a mesh file beside it: runs, and the logged MJCF compiles alone."""
+    import mujoco
+    d = tmp_path / "model"
+    d.mkdir()
+    (d / "cube.obj").write_text(
+        "v -0.02 -0.02 -0.02\nv 0.02 -0.02 -0.02\nv 0.02 0.02 -0.02\nv -0.02 0.02 -0.02\n"
+        "v -0.02 -0.02 0.02\nv 0.02 -0.02 0.02\nv 0.02 0.02 0.02\nv -0.02 0.02 0.02\n"
+        "f 1 2 3 4\nf 5 6 7 8\nf 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\n")
+    xml = bundled_model_path().read_text().replace(
+        "<worldbody>", '<asset><mesh name="cube" file="cube.obj"/></asset>\n  <worldbody>')
+    xml = xml.replace('<site name="cylinder1_eye" pos="0.15 0 0"/>',
+                      '<site name="cylinder1_eye" pos="0.15 0 0"/>'
+                      '<geom name="box" type="mesh" mesh="cube" pos="0.3 0 0"/>')
+    (d / "arm.xml").write_text(xml)
+    out = tmp_path / "run"
+    rc = main(["simulate", "--duration", "0.1", "--out", str(out), "--set",
+               f"arm.model='{d / 'arm.xml'}'"])
+    assert rc == 0, capsys.readouterr().err
+    log = load_run(out / "run.mcap")
+    assert mujoco.MjModel.from_xml_string(log.model_xml).nmesh == 1
+    assert (out / "run.rrd").stat().st_size > 0
+
+
 # ---------------------------------------------------------------------- events
 def test_physical_events_are_counted_not_errors(tmp_path, cwd, capsys):
     """Open loop at a small opening: the piston reaches its end stop gently and stays."""
