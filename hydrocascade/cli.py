@@ -231,6 +231,11 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:  # output piped into head & co.
         return EXIT_OK
+    except OSError as e:  # the disk filled up, a file vanished under the run, ...
+        if os.environ.get("HYDROCASCADE_DEBUG"):
+            raise
+        print(f"error: {e} (the logs written so far are closed)", file=sys.stderr)
+        return EXIT_INTERNAL
     except Exception as e:  # a bug: say so in one line (the traceback on request)
         if os.environ.get("HYDROCASCADE_DEBUG"):
             raise
