@@ -2,9 +2,19 @@
 
 ``run_to_directory`` is what ``hydrocascade simulate`` does, as a library call.
 Signals: SIGINT and SIGTERM set a flag that the loop polls once per log block
-(about every 0.1 s simulated), so the run ends within a fraction of a second with
-its logs closed and status "interrupted"; the previous handlers are restored on
-return (nothing stays installed in the process).
+(:func:`block_size_for`: 0.1 s simulated), so the run ends within a fraction of a
+second with its logs closed and status "interrupted"; the previous handlers are
+restored on return (nothing stays installed in the process).
+
+Order, so that bad input leaves nothing behind: the output directory is checked,
+then the model, the initial pose and the reference (``Simulation(cfg)``,
+:func:`hydrocascade.model.check_reference_in_stroke`); only then is the directory
+created, ``config.toml`` written (whole, through a temporary file) and the logs
+opened (if one cannot be opened, what this call created is removed again). The
+logs are closed with the run's status on every path, ``summary.json`` is written
+last (whole). MuJoCo's warnings during the run are collected (instead of going to
+``MUJOCO_LOG.TXT`` in the working directory) and the first one is added to the
+reason of a diverged run.
 """
 
 from __future__ import annotations
