@@ -574,7 +574,7 @@ def _alarm(signum, frame):
     raise _Hang("a perturbed configuration took more than 30 s")
 
 
-@settings(max_examples=150, deadline=None, derandomize=True,
+@settings(max_examples=300, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(changes=st.lists(st.sampled_from(KEYS).flatmap(_change), min_size=1, max_size=4))
 def test_random_perturbations_end_cleanly(changes, tmp_path_factory):
