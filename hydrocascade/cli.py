@@ -18,6 +18,8 @@ from pathlib import Path
 from .config import ConfigError, load_config, to_toml
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_DIVERGED = 0, 1, 2, 3
+#: the packaged experiments of ``hydrocascade experiment NAME``
+EXPERIMENTS = ("paper", "friction-map", "friction-dynamic")
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
@@ -151,12 +153,25 @@ def cmd_replay(args) -> int:
 
 
 def cmd_experiment(args) -> int:
+    if args.quick and args.name == "paper":
+        raise ConfigError("--quick: only the identification experiments (friction-map, "
+                          "friction-dynamic) have a reduced version")
     if args.name == "paper":
         from .experiments.paper import run_paper_experiment
 
         return run_paper_experiment(Path(args.out) if args.out else None,
                                     overrides=args.overrides, force=args.force)
-    raise ConfigError(f"experiment {args.name!r}: unknown (available: paper)")
+    if args.name == "friction-map":
+        from .experiments.friction_map import run_friction_map
+
+        return run_friction_map(Path(args.out) if args.out else None, args.overrides,
+                                force=args.force, quick=args.quick)
+    if args.name == "friction-dynamic":
+        from .experiments.friction_dynamic import run_friction_dynamic
+
+        return run_friction_dynamic(Path(args.out) if args.out else None, args.overrides,
+                                    force=args.force, quick=args.quick)
+    raise ConfigError(f"experiment {args.name!r}: unknown (available: {', '.join(EXPERIMENTS)})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -176,9 +191,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_simulate)
 
     e = sub.add_parser("experiment", help="run a packaged experiment")
-    e.add_argument("name", choices=["paper"], help="paper: section 4, with and without "
-                   "friction compensation, comparison table and Figs. 4-9")
-    e.add_argument("--out", help="output directory (default runs/paper-<timestamp>/)")
+    e.add_argument("name", choices=list(EXPERIMENTS), help="paper: section 4, with and without "
+                   "friction compensation, comparison table and Figs. 4-9; friction-map: the "
+                   "static friction map of cylinder 1 (Fig. 7) and its fit; friction-dynamic: "
+                   "presliding excursions, sigma0 and sigma1 (docs/identification.md)")
+    e.add_argument("--out", help="output directory (default runs/<name>-<timestamp>/)")
+    e.add_argument("--quick", action="store_true",
+                   help="friction-map, friction-dynamic: a reduced grid (a minute or less)")
     e.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     e.add_argument("--force", action="store_true", help="overwrite runs in --out")
     e.set_defaults(func=cmd_experiment)
