@@ -77,6 +77,9 @@ class FrictionSamples:
     f_friction: np.ndarray  # the estimate f_H - f_load (N)
     f_true: np.ndarray | None = None  # the plant's true friction (log), for comparison
     z_true: np.ndarray | None = None
+    q: np.ndarray | None = None  # measured joint-1 angle (rad)
+    inertia: np.ndarray | None = None  # H_11 (kg m^2)
+    jbar: np.ndarray | None = None  # J-bar_11 (m/rad)
 
 
 def _smooth_derivative(t: np.ndarray, x: np.ndarray, window: int) -> np.ndarray:
@@ -118,6 +121,8 @@ def friction_estimate(cfg: Config, t, q, qdot, p_a, p_b, *, qddot=None,
     nc = arm.n_cylinders
     y = np.zeros((k, nc))
     ydot = np.zeros((k, nc))
+    H11 = np.zeros(k)
+    J11 = np.zeros(k)
     f_load = np.zeros((k, nc))
     f_in = np.zeros((k, nc))
     for i in range(k):
@@ -130,10 +135,13 @@ def friction_estimate(cfg: Config, t, q, qdot, p_a, p_b, *, qddot=None,
         f_in[i] = np.linalg.solve(J.T, tau_i)
         y[i] = dyn.y()
         ydot[i] = J @ qdot[i]
+        H11[i] = H[0, 0]
+        J11[i] = J[0, 0]
     f_h = A_a * p_a - A_b * p_b
     return FrictionSamples(t=t, y=y[:, 0], ydot=ydot[:, 0], f_hydraulic=f_h[:, 0],
                            f_load=f_load[:, 0], f_inertia=f_in[:, 0],
-                           f_friction=f_h[:, 0] - f_load[:, 0])
+                           f_friction=f_h[:, 0] - f_load[:, 0], q=q[:, 0].copy(),
+                           inertia=H11, jbar=J11)
 
 
 def pressure_lead_default(cfg: Config) -> float:
@@ -208,11 +216,22 @@ def steady_point(s: FrictionSamples, t0: float, t1: float) -> dict:
     sel = (s.t >= t0) & (s.t <= t1)
     if np.count_nonzero(sel) < 10:
         raise ValueError(f"steady window [{t0}, {t1}] s holds fewer than 10 samples")
-    t, y, f = s.t[sel], s.y[sel], s.f_friction[sel]
-    v = float((y[-1] - y[0]) / (t[-1] - t[0]))
+    t, y = s.t[sel], s.y[sel]
+    # the stroke travelled over the window: a straight-line fit of the encoder's stroke
+    v = float(np.polyfit(t - t[0], y, 1)[0])
+    f = s.f_friction[sel]
+    f_in = s.f_inertia[sel]
+    if s.q is not None and s.inertia is not None and s.jbar is not None:
+        # the small geometric acceleration of a constant cylinder speed, from a quadratic
+        # fit of the measured angle over the window: the derivative of a quantised,
+        # filtered velocity is noise (one encoder count in 1 ms is 0.3 rad/s)
+        qddot = 2.0 * np.polyfit(t - t[0], s.q[sel], 2)[0]
+        f_in_fit = s.inertia[sel] * qddot / s.jbar[sel]
+        f = f + f_in - f_in_fit
+        f_in = f_in_fit
     out = {"velocity": v, "friction": float(np.mean(f)), "friction_se": _block_se(f),
            "friction_std": float(np.std(f)), "velocity_mean_measured": float(np.mean(s.ydot[sel])),
-           "f_inertia_mean": float(np.mean(s.f_inertia[sel])), "window": [float(t0), float(t1)],
+           "f_inertia_mean": float(np.mean(f_in)), "window": [float(t0), float(t1)],
            "samples": int(np.count_nonzero(sel))}
     if s.f_true is not None:
         out["friction_true_mean"] = float(np.mean(s.f_true[sel]))
