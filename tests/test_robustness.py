@@ -41,6 +41,9 @@ from hydrocascade.sim import Simulation
 
 HYDROCASCADE = str(Path(sys.executable).with_name("hydrocascade"))
 SHORT = ["--duration", "0.05", "--no-rerun"]
+#: the rig's clock of the first convergence study (the property test runs hundreds of
+#: configurations; the perturbations may change these too)
+FAST = ["--set", "simulation.timestep=5e-4", "--set", "simulation.hydraulic_substeps=1"]
 
 #: the paper's gains x10 (K_D, K_P1 x150) sampled at 10 Hz: the sampled loop oscillates
 #: with growing amplitude until the cap-side pressure passes 2 p_s + 1 MPa (about 1 s)
@@ -172,11 +175,12 @@ BAD_INPUTS = [
     ("zero control rate", sim("controller.rate=0"), 2, ["controller.rate = 0.0", "> 0"]),
     ("negative duration", sim(extra=("--duration", "-1")), 2,
      ["simulation.duration = -1.0", "> 0"]),
-    ("control rate not a divisor", sim("controller.rate=700"), 2,
+    ("control rate not a divisor", sim("simulation.timestep=5e-4", "controller.rate=700"), 2,
      ["controller.rate = 700 Hz", "whole multiple", "simulation.timestep"]),
-    ("control rate above physics", sim("controller.rate=4000"), 2,
+    ("control rate above physics", sim("simulation.timestep=5e-4", "controller.rate=4000"), 2,
      ["controller.rate = 4000 Hz", "whole multiple"]),
-    ("log rate not a divisor", sim("logging.rate=3000"), 2, ["logging.rate = 3000 Hz"]),
+    ("log rate not a divisor", sim("simulation.timestep=5e-4", "logging.rate=3000"), 2,
+     ["logging.rate = 3000 Hz", "simulation.timestep = 0.0005 s"]),
     ("zero-length return", sim("trajectory.t_hold=18"), 2,
      ["t_move <= t_hold < t_return", "t_hold = 18.0"]),
     ("hold before the move ends", sim("trajectory.t_move=13"), 2, ["t_move = 13.0"]),
@@ -580,7 +584,7 @@ def _alarm(signum, frame):
 def test_random_perturbations_end_cleanly(changes, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("prop")
     argv = ["simulate", "--duration", "0.1", "--no-rerun", "--no-mcap", "--out",
-            str(tmp / "run")]
+            str(tmp / "run"), *FAST]
     for key, value in changes:
         argv += ["--set", f"{key}={_toml(value)}"]
     import contextlib
