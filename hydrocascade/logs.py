@@ -133,7 +133,7 @@ def load_run(path: str | os.PathLike, topics: list[str] | None = None) -> RunLog
     if not path.is_file():
         raise FileNotFoundError(f"no MCAP log at {path}")
     data = _read_records(path, set(topics) if topics is not None else None)
-    return _assemble(path, data)
+    return _assemble(path, data, set(topics) if topics is not None else None)
 
 
 # -- reading -------------------------------------------------------------------
@@ -260,7 +260,7 @@ def _field_array(values: list, n_hint: int | None) -> np.ndarray:
     return np.array(values, dtype=np.float64)
 
 
-def _assemble(path: Path, c: _Collected) -> RunLog:
+def _assemble(path: Path, c: _Collected, wanted: set[str] | None = None) -> RunLog:
     meta = _decode_metadata(c.metadata.get(METADATA_NAME, {}))
     joint_names = list(meta.get("joint_names", []) or [])
     cylinder_names = list(meta.get("cylinder_names", []) or [])
@@ -289,7 +289,8 @@ def _assemble(path: Path, c: _Collected) -> RunLog:
             except orjson.JSONDecodeError:
                 pass
     for ch in c.channels.values():  # channels without any (recovered) message
-        if ch.topic not in per_topic and ch.message_encoding == "json":
+        if ch.topic not in per_topic and ch.message_encoding == "json" and (
+                wanted is None or ch.topic in wanted):
             per_topic[ch.topic] = (np.empty(0, dtype=np.int64), [])
             schema = c.schemas.get(ch.schema_id)
             if schema is not None and schema.encoding == "jsonschema":

@@ -231,6 +231,15 @@ def test_loader_returns_the_written_arrays_bitwise(run):
             assert _bitwise_equal(arr, want), (topic, name)
 
 
+def test_loader_reads_a_subset_of_topics(run):
+    from hydrocascade.logs import load_run
+
+    log = load_run(run["path"], topics=["/arm/state"])
+    assert list(log.topics) == ["/arm/state"]
+    assert np.array_equal(log.time_ns, run["time_ns"])
+    assert _bitwise_equal(log.topics["/arm/state"]["q"], run["topics"]["/arm/state"]["q"])
+
+
 def test_loader_dataframe(run):
     from hydrocascade.logs import load_run
 
