@@ -14,8 +14,11 @@ described in :mod:`hydrocascade.sim` does, calling MuJoCo's C functions directly
 * ``mj_step2``.
 
 Nothing is allocated per step and nothing per step crosses into Python, so a block of
-log rows (0.1-1 s simulated) costs one call. The kernel mirrors ``d.time`` (MuJoCo
-advances it by ``time += timestep``; the caller checks that the two agree).
+log rows (0.1-1 s simulated) costs one call. The loop's clock is t = t0 + k dt, k the step
+index: controller samples and log rows fall exactly on multiples of their periods at any
+dt. (MuJoCo's own ``d.time`` adds dt at every step and drifts from k dt by rounding, about
+1e-9 s over 10^6 steps; the caller checks that the two stay together, which catches a
+reset of MuJoCo's state.)
 
 Where to resume is the ``phase`` (:data:`PH_STEP1`, :data:`PH_PLANT`, :data:`PH_STEP2`);
 the kernel returns ``(code, k, phase, rows, t)`` with ``code`` one of :data:`DONE`,
@@ -106,7 +109,7 @@ def write_row(r, t, rows, time_ns, col, qpos, qvel, qadr, vadr, y, ydot, p_a, p_
 
 
 @jit
-def run_steps(k, n_steps, phase, t, dt, ctrl_every, log_every,
+def run_steps(k, n_steps, phase, t0, t, dt, ctrl_every, log_every,
               fns, m, d, qpos, qvel, act_len, act_vel, ctrl, xpos, xquat, site_xpos,
               qadr, vadr, ids, l_min,
               plant_args, p_a, p_b, u_s, z, out, A_a, A_b,
@@ -114,7 +117,8 @@ def run_steps(k, n_steps, phase, t, dt, ctrl_every, log_every,
               q_d, qdot_d, qddot_d, f_hd, f_hat, z_hat, H, Lam, K_P1, K_obs, sigma0, is_cascade,
               rows, time_ns, col, body_xpos, body_xquat, site_pos, r, size, y, ydot):
     """Advance from step k (at ``phase``) until the run ends, the block is full or, when
-    ``ctrl_args`` is None, a controller sample needs Python. Returns (code, k, phase, r, t).
+    ``ctrl_args`` is None, a controller sample needs Python. Returns (code, k, phase, r, t);
+    t = t0 + k dt is the time of step k (pass it back in), t0 the time of step 0.
 
     ``plant_args``: what :func:`plant_step` takes after (y, ydot, u, dt)
     (``Actuators.kernel_args()``); ``ctrl_args``: what :func:`cascade_update` takes after
@@ -155,6 +159,6 @@ def run_steps(k, n_steps, phase, t, dt, ctrl_every, log_every,
                 if r >= size:
                     return BLOCK_FULL, k, phase, r, t
         call_md(fns[F_STEP2], m, d)
-        t += dt
         k += 1
+        t = t0 + k * dt
         phase = PH_STEP1

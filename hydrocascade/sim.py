@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import mujoco
@@ -175,16 +177,24 @@ class Simulation:
     def run(self, recorders: Sequence[Recorder] = (), keep_history: bool = False,
             should_stop: Callable[[], bool] | None = None,
             progress: Callable[[float, float], None] | None = None,
-            block_size: int = 100) -> RunResult:
+            block_size: int = 100, pipeline: bool | None = None) -> RunResult:
         """Simulate ``simulation.duration`` seconds; hand the log to ``recorders`` in blocks.
 
         Recorders must already be open. ``should_stop`` is polled once per block
         (about every 0.1 s simulated at the default rates).
+
+        ``pipeline`` (default: :func:`pipeline_default`): the next block
+        is simulated in a worker thread (the compiled loop releases the GIL) while this
+        thread checks, records and accounts the last one, so logging and metrics stay off
+        the simulation's critical path. Each block is checked before the next one starts,
+        and written before ``progress`` reports it; the results are the same either way.
         """
         cfg, m, d, arm, act = self.cfg, self.m, self.d, self.arm, self.actuators
         ctrl = self.controller
         n_j, n_c = self.n_j, self.n_c
-        buf = _LogBuffer(block_size, n_j, n_c, m.nbody, m.nsite)
+        if pipeline is None:
+            pipeline = pipeline_default()
+        bufs = [_LogBuffer(block_size, n_j, n_c, m.nbody, m.nsite) for _ in range(2)]
         metrics = MetricsAccumulator(self.trajectory.phases(), list(arm.joint_names),
                                      list(arm.cylinder_names), cfg.valve.command_limit)
         history: list[LogBlock] | None = [] if keep_history else None
@@ -214,100 +224,160 @@ class Simulation:
             tH = np.zeros((n_j, n_j))
         mq, mqd, mpa, mpb = np.zeros(n_j), np.zeros(n_j), np.zeros(n_c), np.zeros(n_c)
         y_s, ydot_s = np.zeros(n_c), np.zeros(n_c)
-        step_args = (
+        common = (
             FNS, m._address, d._address, d.qpos, d.qvel, d.actuator_length, d.actuator_velocity,
             d.ctrl, d.xpos, d.xquat, d.site_xpos, qadr, vadr, arm.actuator_ids, arm.l_min,
             act.kernel_args(), act.p_a, act.p_b, act.u_s, act.z, act.out, act.A_a.copy(),
             act.A_b.copy(), u, mq, mqd, mpa, mpb, ctrl_args, tq, tqd, tqdd, tfhd, tfhat, tzhat,
-            tH, float(gains.Lambda), float(gains.K_P1), float(gains.K_obs), sigma0, is_cascade,
-            buf.data, buf.time_ns, buf.col, buf.poses["body_xpos"], buf.poses["body_xquat"],
-            buf.poses["site_xpos"])
+            tH, float(gains.Lambda), float(gains.K_P1), float(gains.K_obs), sigma0, is_cascade)
+        step_args = [common + (b.data, b.time_ns, b.col, b.poses["body_xpos"],
+                               b.poses["body_xquat"], b.poses["site_xpos"]) for b in bufs]
         n_steps = self.n_steps
         env = self.envelope.reset()
         status, reason = "ok", None
         wall0 = time.perf_counter()
-        t = float(d.time)
-        k, phase = 0, PH_STEP1
+        t = t0 = float(d.time)
+        loop = {"k": 0, "phase": PH_STEP1, "t": t}
         warn0 = _warning_count(d)
         if inline:
             ctrl.reset(t, None)
 
-        def flush():
-            if buf.rows == 0:
-                return
-            block = buf.block()
-            for r in recorders:
-                r.write(block)
-            metrics.update(block)
-            if history is not None:
-                history.append(block.copy())
-            buf.rows = 0
-
-        def account():
-            events["cavitation_samples"] += buf.count_cavitation(act.cyl[:, P_MIN])
-            events["end_stop_samples"] += buf.count_end_stop(act.cyl[:, STROKE])
-            events["valve_saturation_samples"] += buf.count_saturation(act.cyl[:, U_MAX])
-
-        try:
-            while True:
-                code, k, phase, buf.rows, t = run_steps(
-                    k, n_steps, phase, t, dt, ctrl_every, log_every, *step_args, buf.rows,
-                    buf.size, y_s, ydot_s)
-                if t != d.time:  # the kernel's clock mirrors MuJoCo's
-                    raise RuntimeError(f"loop clock {t!r} s != MuJoCo time {d.time!r} s")
-                if code == NEED_CONTROL:
+        def advance(i: int) -> int:
+            """Fill bufs[i] (the worker's side): steps until the block is full or the end."""
+            b = bufs[i]
+            k, phase, tt = loop["k"], loop["phase"], loop["t"]
+            try:
+                while True:
+                    code, k, phase, b.rows, tt = run_steps(
+                        k, n_steps, phase, t0, tt, dt, ctrl_every, log_every, *step_args[i], b.rows,
+                        b.size, y_s, ydot_s)
+                    if abs(tt - d.time) > 1e-6:  # MuJoCo's clock went its own way
+                        raise Diverged(f"MuJoCo's clock reads {d.time!r} s at t = {tt:.6f} s "
+                                       "(its state was reset)")
+                    if code != NEED_CONTROL:
+                        return code
                     meas = sensors.measure(d.qpos[qadr], d.qvel[vadr], act.p_a, act.p_b)
                     if k == 0:
-                        ctrl.reset(t, meas)
-                    u[:] = ctrl.update(t, meas)
+                        ctrl.reset(tt, meas)
+                    u[:] = ctrl.update(tt, meas)
                     mq[:], mqd[:], mpa[:], mpb[:] = meas.q, meas.qdot, meas.p_a, meas.p_b
                     tq[:], tqd[:], tqdd[:] = tel.q_desired, tel.qdot_desired, tel.qddot_desired
                     if is_cascade:
                         tfhd[:], tfhat[:] = tel.f_hydraulic_desired, tel.f_friction_estimate
                         tzhat[:], tH[:] = tel.z_estimate, tel.inertia
-                    continue
-                if code == DONE:
+            finally:
+                loop["k"], loop["phase"], loop["t"] = k, phase, tt
+                b.t_end = tt
+
+        def flush(b: _LogBuffer):
+            if b.rows == 0:
+                return
+            block = b.block()
+            for r in recorders:
+                r.write(block)
+            metrics.update(block)
+            if history is not None:
+                history.append(block.copy())
+            b.rows = 0
+
+        def account(b: _LogBuffer):
+            events["cavitation_samples"] += b.count_cavitation(act.cyl[:, P_MIN])
+            events["end_stop_samples"] += b.count_end_stop(act.cyl[:, STROKE])
+            events["valve_saturation_samples"] += b.count_saturation(act.cyl[:, U_MAX])
+
+        pool = ThreadPoolExecutor(1, thread_name_prefix="hydrocascade-loop") if pipeline \
+            else None
+        pending: list = []  # the block being simulated ahead: (buffer index, future)
+
+        def start(i: int) -> None:
+            pending.append((i, pool.submit(advance, i) if pool else None))
+
+        def finish() -> int:
+            """Wait for the block being simulated; returns its code (raises its errors)."""
+            i, fut = pending.pop()
+            return fut.result() if fut is not None else advance(i)
+
+        def discard_ahead() -> None:
+            """A stopped run: let the block in the worker end; drop it if simulated ahead."""
+            while pending:
+                i, fut = pending.pop()
+                if fut is not None:
+                    try:
+                        fut.result()
+                    except BaseException:  # noqa: BLE001 - that block is dropped anyway
+                        pass
+                if i != cur:
+                    bufs[i].rows = 0
+
+        cur = 0
+        buf = bufs[cur]
+        start(cur)
+        try:
+            while True:
+                code = finish()
+                t = buf.t_end
+                if code == DONE:  # the final partial block
+                    if buf.rows:
+                        _check_envelope(buf, env, arm, act)
+                        account(buf)
+                        flush(buf)
                     break
-                # a full block
                 _check_envelope(buf, env, arm, act)
-                account()
+                account(buf)
                 nw = _warning_count(d) - warn0
                 if nw > env.max_warnings:
                     raise Diverged(f"MuJoCo reported {nw} warning(s) at t = {t:.3f} s "
                                    "(unstable or ill-posed simulation)")
-                flush()
+                start(1 - cur)  # simulate ahead while this block is written
+                flush(buf)
                 if progress is not None:
                     progress(t, cfg.simulation.duration)
                 if should_stop is not None and should_stop():
                     raise Interrupted(f"stopped at t = {t:.3f} s")
-            # final partial block
-            if buf.rows:
-                _check_envelope(buf, env, arm, act)
-                account()
-                flush()
-            t = d.time
+                cur = 1 - cur
+                buf = bufs[cur]
+            t = loop["t"]
         except Diverged as e:
+            discard_ahead()
             status, reason = "diverged", str(e)
             buf.trim_finite()
-            flush()
+            flush(buf)
         except (ArithmeticError, np.linalg.LinAlgError) as e:  # e.g. a division by zero
+            discard_ahead()
+            t = buf.t_end
             status = "diverged"
             reason = f"numerical failure at t = {t:.4f} s ({type(e).__name__}: {e})"
             _account_unchecked(buf, env, act)
-            flush()
+            flush(buf)
         except Interrupted as e:
+            discard_ahead()
             status, reason = "interrupted", str(e)
-            flush()
+            flush(buf)
         except KeyboardInterrupt:
+            discard_ahead()
+            t = buf.t_end
             status, reason = "interrupted", f"interrupted at t = {t:.3f} s"
             _account_unchecked(buf, env, act)
-            flush()
+            flush(buf)
+        finally:
+            discard_ahead()
+            if pool is not None:
+                pool.shutdown(wait=True)
         events["mujoco_warnings"] = _warning_count(d) - warn0
         env.merge_into(events)
         hist = _concat(history, arm) if history is not None else None
         return RunResult(status=status, reason=reason, metrics=metrics.result(), events=events,
                          t_end=float(t), wall_time=time.perf_counter() - wall0, history=hist,
                          joint_names=arm.joint_names, cylinder_names=arm.cylinder_names)
+
+
+def pipeline_default() -> bool:
+    """Whether :meth:`Simulation.run` pipelines by default: ``HYDROCASCADE_PIPELINE`` = 0 or 1
+    if set (batch workers set 0), else when the machine has more than one core."""
+    env = os.environ.get("HYDROCASCADE_PIPELINE", "").strip()
+    if env in ("0", "1"):
+        return env == "1"
+    return (os.cpu_count() or 1) > 1
 
 
 def _warning_count(d) -> int:
@@ -418,6 +488,7 @@ class _LogBuffer:
     def __init__(self, size: int, n_j: int, n_c: int, nbody: int, nsite: int):
         self.size = size
         self.rows = 0
+        self.t_end = 0.0  # simulation time at the last row (set by the loop)
         self.time_ns = np.zeros(size, dtype=np.int64)
         start: dict[tuple[str, str], int] = {}
         width: dict[tuple[str, str], int] = {}

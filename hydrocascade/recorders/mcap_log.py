@@ -37,17 +37,49 @@ of such a file.
 Memory: the writer keeps only the chunk in progress and one small index
 record per chunk (for the summary), so memory does not grow with the
 number of samples beyond about 100 bytes per 0.1 s.
+
+Speed (docs/performance.md): a block is encoded in bulk, never one Python call per
+message. orjson writes each value column of the block once (shortest round-trip
+floats, ``null`` for non-finite), and a compiled kernel (:func:`_encode_rows`) cuts
+those columns into values and lays out the message records of every row (record
+header, then the JSON text from a per-topic template), so the messages are byte for
+byte those ``orjson.dumps({field: value, ...})`` writes. Chunks, message indexes and
+the summary are then written with the ``mcap`` library's record classes; chunks are
+compressed with zstd at level 1 (about twice the speed of the default level 3 for
+15 % larger chunks).
 """
 
 from __future__ import annotations
 
 import math
+import struct
+import zlib
+from collections import defaultdict
 from pathlib import Path
 from typing import BinaryIO
 
+import numpy as np
 import orjson
-from mcap.writer import CompressionType, Writer
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.writer import MCAP0_MAGIC
 
+from .._jit import jit
 from .base import JOINT_FIELDS, SCALAR_FIELDS, TOPICS, LogBlock, RunInfo
 
 __all__ = ["McapRecorder", "SCHEMA_NAMES", "topic_schema", "estimate_row_bytes",
@@ -124,6 +156,134 @@ def estimate_row_bytes(n_joints: int, n_cylinders: int) -> int:
     return total
 
 
+ZSTD_LEVEL = 1
+#: opcode + record length + channel id + sequence + log time + publish time
+_MSG_HEADER = 1 + 8 + 2 + 4 + 8 + 8
+
+
+@jit
+def _encode_rows(src, col_start, slot_col, slot_pre, pre, topic_slots, topic_suffix, chan,
+                 seq0, time_ns, out, rec_off):
+    """Message records of every row and topic into ``out``; returns the bytes used.
+
+    src: the orjson text of each value column, ``[v0,v1,...]``, concatenated (column c at
+    col_start[c]); slot_col[s], slot_pre[s] = (offset, length) in ``pre``: the value column
+    and the template text before slot s; topic t has slots topic_slots[t]..topic_slots[t+1]
+    and closes with topic_suffix[t] = (offset, length) in ``pre``; chan[t] its channel id.
+    rec_off[i, t]: where the record of row i, topic t starts in ``out``.
+    """
+    ncol = col_start.shape[0]
+    cur = np.empty(ncol, dtype=np.int64)
+    for c in range(ncol):
+        cur[c] = col_start[c] + 1  # after '['
+    pos = 0
+    ntop = chan.shape[0]
+    for i in range(time_ns.shape[0]):
+        tns = time_ns[i]
+        seq = seq0 + i
+        for t in range(ntop):
+            start = pos
+            rec_off[i, t] = start
+            out[pos] = 0x05  # Message opcode
+            pos += 9  # record length, filled in below
+            ch = chan[t]
+            out[pos] = ch & 0xFF
+            out[pos + 1] = (ch >> 8) & 0xFF
+            pos += 2
+            for b in range(4):
+                out[pos + b] = (seq >> (8 * b)) & 0xFF
+            pos += 4
+            for _rep in range(2):  # log time, publish time
+                for b in range(8):
+                    out[pos + b] = (tns >> (8 * b)) & 0xFF
+                pos += 8
+            for s in range(topic_slots[t], topic_slots[t + 1]):
+                o = slot_pre[s, 0]
+                for b in range(slot_pre[s, 1]):
+                    out[pos + b] = pre[o + b]
+                pos += slot_pre[s, 1]
+                c = slot_col[s]
+                j = cur[c]
+                while src[j] != 44 and src[j] != 93:  # ',' ']'
+                    out[pos] = src[j]
+                    pos += 1
+                    j += 1
+                cur[c] = j + 1
+            o = topic_suffix[t, 0]
+            for b in range(topic_suffix[t, 1]):
+                out[pos + b] = pre[o + b]
+            pos += topic_suffix[t, 1]
+            length = pos - start - 9
+            for b in range(8):
+                out[start + 1 + b] = (length >> (8 * b)) & 0xFF
+    return pos
+
+
+@jit
+def _chunk_breaks(time_ns, row_end, t0, have, used, span, limit, breaks):
+    """Rows before which a new chunk starts; returns their count (written into ``breaks``).
+
+    A chunk never spans ``span`` ns or more of log time and, once it holds a row, takes
+    another only while it stays within ``limit`` bytes. t0: first log time of the chunk in
+    progress (``have`` rows so far, ``used`` bytes); row_end[i]: end offset of row i.
+    """
+    n = 0
+    prev = 0
+    for i in range(time_ns.shape[0]):
+        size = row_end[i] - prev
+        if have > 0 and (time_ns[i] - t0 >= span or used + size > limit):
+            breaks[n] = i
+            n += 1
+            have = 0
+            used = 0
+        if have == 0:
+            t0 = time_ns[i]
+        have += 1
+        used += size
+        prev = row_end[i]
+    return n
+
+
+class _Plan:
+    """What :func:`_encode_rows` needs for a run's topics and sizes."""
+
+    def __init__(self, channels: dict[str, int], n_joints: int, n_cylinders: int):
+        self.columns: list[tuple[str, str, int | None]] = []  # (topic, field, element)
+        pre = bytearray()
+        slot_col, slot_pre, topic_slots, suffix = [], [], [0], []
+        for topic, fields in TOPICS.items():
+            text = b"{"
+            for f_i, name in enumerate(fields):
+                kind = _field_kind(name)
+                text += (b"," if f_i else b"") + orjson.dumps(name) + b":"
+                if kind == "scalar":
+                    els: list[int | None] = [None]
+                else:
+                    els = list(range(n_joints if kind == "joint" else n_cylinders))
+                    text += b"["
+                for e_i, el in enumerate(els):
+                    if e_i:
+                        text += b","
+                    slot_pre.append((len(pre), len(text)))
+                    pre += text
+                    text = b""
+                    slot_col.append(len(self.columns))
+                    self.columns.append((topic, name, el))
+                if kind != "scalar":
+                    text += b"]"
+            text += b"}"
+            suffix.append((len(pre), len(text)))
+            pre += text
+            topic_slots.append(len(slot_col))
+        self.slot_col = np.array(slot_col, dtype=np.int64)
+        self.slot_pre = np.array(slot_pre, dtype=np.int64).reshape(-1, 2)
+        self.pre = np.frombuffer(bytes(pre), dtype=np.uint8)
+        self.topic_slots = np.array(topic_slots, dtype=np.int64)
+        self.topic_suffix = np.array(suffix, dtype=np.int64).reshape(-1, 2)
+        self.chan = np.array([channels[t] for t in TOPICS], dtype=np.int64)
+        self.template_bytes = len(pre) + _MSG_HEADER * len(TOPICS)
+
+
 class McapRecorder:
     """Writes ``run.mcap``; implements :class:`hydrocascade.recorders.base.Recorder`.
 
@@ -131,25 +291,62 @@ class McapRecorder:
     compressed, whatever time it spans; ``None`` (default): 1.25 times the
     estimated bytes of :data:`CHUNK_SECONDS` of rows at the run's log rate
     (193 kB on the rig at 1 kHz). Independently of it a chunk never spans more
-    than :data:`CHUNK_SECONDS` of simulated time.
+    than :data:`CHUNK_SECONDS` of simulated time. Chunks always hold whole rows.
     """
 
     def __init__(self, path: str | Path, chunk_size: int | None = None) -> None:
         self.path = Path(path)
         self.chunk_size = chunk_size
         self._stream: BinaryIO | None = None
-        self._writer: Writer | None = None
+        self._pos = 0  # bytes written to the file
+        self._plan: _Plan | None = None
         self._channels: dict[str, int] = {}
         self._fields: dict[str, list[str]] = {}
+        self._schemas: list[Schema] = []
+        self._channel_records: list[Channel] = []
         self._rows = 0
         self._last_time_ns: int | None = None
-        self._chunk_t0: int | None = None  # time of the first row of the chunk in progress
         self._chunk_span_ns = round(CHUNK_SECONDS * 1e9)
+        self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+        # the chunk in progress: record bytes, and per row its time and record offsets
+        self._pend: list[bytes] = []
+        self._pend_bytes = 0
+        self._pend_times: list[np.ndarray] = []
+        self._pend_offsets: list[np.ndarray] = []  # (rows, topics), from the chunk's start
+        self._pend_t0 = 0
+        self._pend_rows = 0
+        # for the summary
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._stats = Statistics(attachment_count=0, channel_count=0,
+                                 channel_message_counts=defaultdict(int), chunk_count=0,
+                                 message_count=0, metadata_count=0, message_start_time=0,
+                                 message_end_time=0, schema_count=0)
         self._closed = False
+
+    # -- low-level writing ------------------------------------------------------
+    def _put(self, data: bytes) -> None:
+        self._stream.write(data)
+        self._pos += len(data)
+
+    def _record(self, record) -> int:
+        """Writes one record outside chunks; returns its length in bytes."""
+        rb = RecordBuilder()
+        record.write(rb)
+        data = rb.end()
+        self._put(data)
+        return len(data)
+
+    def _metadata(self, name: str, data: dict[str, str]) -> None:
+        offset = self._pos
+        n = self._record(Metadata(name=name, metadata=data))
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=n, name=name))
+        self._stats.metadata_count += 1
 
     # -- Recorder ---------------------------------------------------------------
     def open(self, info: RunInfo) -> None:
-        if self._writer is not None or self._closed:
+        if self._stream is not None or self._closed:
             raise RuntimeError(f"McapRecorder({self.path}) is already open or closed")
         nj, nc = len(info.joint_names), len(info.cylinder_names)
         if self.chunk_size is None:
@@ -158,17 +355,22 @@ class McapRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._stream = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         try:
-            w = Writer(self._stream, chunk_size=int(self.chunk_size),
-                       compression=CompressionType.ZSTD)
-            w.start(profile="", library=f"hydrocascade/{info.version}")
-            for topic in TOPICS:
-                schema = topic_schema(topic, nj, nc)
-                sid = w.register_schema(name=SCHEMA_NAMES[topic], encoding="jsonschema",
-                                        data=orjson.dumps(schema, option=orjson.OPT_INDENT_2))
-                self._channels[topic] = w.register_channel(topic=topic, message_encoding="json",
-                                                           schema_id=sid)
+            self._put(MCAP0_MAGIC)
+            self._record(Header(profile="", library=f"hydrocascade/{info.version}"))
+            for i, topic in enumerate(TOPICS, start=1):
+                schema = Schema(id=i, name=SCHEMA_NAMES[topic], encoding="jsonschema",
+                                data=orjson.dumps(topic_schema(topic, nj, nc),
+                                                  option=orjson.OPT_INDENT_2))
+                channel = Channel(id=i, schema_id=i, topic=topic, message_encoding="json",
+                                  metadata={})
+                self._record(schema)
+                self._record(channel)
+                self._schemas.append(schema)
+                self._channel_records.append(channel)
+                self._channels[topic] = i
                 self._fields[topic] = list(TOPICS[topic])
-            w.add_metadata("hydrocascade", {
+            self._stats.schema_count = self._stats.channel_count = len(TOPICS)
+            self._metadata("hydrocascade", {
                 "version": str(info.version),
                 "mujoco_version": str(info.mujoco_version),
                 "joint_names": orjson.dumps(list(info.joint_names)).decode(),
@@ -178,82 +380,176 @@ class McapRecorder:
                 "created_utc": info.created_utc,
                 "log_rate_hz": repr(float(info.log_rate_hz)),
             })
-            w.add_attachment(create_time=0, log_time=0, name="model.xml",
-                             media_type="application/xml", data=info.model_xml.encode("utf-8"))
+            xml = info.model_xml.encode("utf-8")
+            offset = self._pos
+            n = self._record(Attachment(create_time=0, log_time=0, name="model.xml",
+                                        media_type="application/xml", data=xml))
+            self._attachment_indexes.append(AttachmentIndex(
+                offset=offset, length=n, create_time=0, log_time=0, data_size=len(xml),
+                name="model.xml", media_type="application/xml"))
+            self._stats.attachment_count += 1
             self._stream.flush()
         except BaseException:
             self._stream.close()
             self._stream = None
             raise
-        self._writer = w
+        self._plan = _Plan(self._channels, nj, nc)
+
+    def _columns(self, block: LogBlock, k: int) -> list[bytes]:
+        """The orjson text of each value column of the block (validating it)."""
+        out = []
+        topics = block.topics
+        for topic, fields in self._fields.items():
+            data = topics.get(topic)
+            if data is None:
+                raise KeyError(f"LogBlock has no topic {topic!r}")
+            for name in fields:
+                if name not in data:
+                    raise KeyError(f"LogBlock topic {topic!r} has no field {name!r}")
+                if data[name].shape[0] != k:
+                    raise ValueError(f"{topic} {name}: {data[name].shape[0]} rows, "
+                                     f"time_ns has {k}")
+        dumps = orjson.dumps
+        for topic, name, el in self._plan.columns:
+            arr = topics[topic][name]
+            col = arr if el is None else arr[:, el]
+            out.append(dumps(col.tolist()))
+        return out
 
     def write(self, block: LogBlock) -> None:
-        w = self._writer
-        if w is None:
+        if self._stream is None or self._plan is None:
             raise RuntimeError(f"McapRecorder({self.path}) is not open")
         k = len(block)
         if k == 0:
             return
-        times = [int(t) for t in block.time_ns.tolist()]
-        if self._last_time_ns is not None and times[0] <= self._last_time_ns:
-            raise ValueError(f"block starts at {times[0]} ns, not after the last logged "
+        time_ns = np.array(block.time_ns, dtype=np.int64)  # a copy: blocks are reused
+        if self._last_time_ns is not None and int(time_ns[0]) <= self._last_time_ns:
+            raise ValueError(f"block starts at {int(time_ns[0])} ns, not after the last logged "
                              f"sample at {self._last_time_ns} ns")
-        # columns as Python lists once per block: orjson then serialises plain floats
-        columns: dict[str, list[tuple[str, list]]] = {}
-        for topic, fields in self._fields.items():
-            data = block.topics.get(topic)
-            if data is None:
-                raise KeyError(f"LogBlock has no topic {topic!r}")
-            cols = []
-            for name in fields:
-                if name not in data:
-                    raise KeyError(f"LogBlock topic {topic!r} has no field {name!r}")
-                arr = data[name]
-                if arr.shape[0] != k:
-                    raise ValueError(f"{topic} {name}: {arr.shape[0]} rows, time_ns has {k}")
-                cols.append((name, arr.tolist()))
-            columns[topic] = cols
-        add = w.add_message
-        dumps = orjson.dumps
-        seq0 = self._rows
-        chans = [(self._channels[tp], columns[tp]) for tp in self._fields]
-        span = self._chunk_span_ns
-        t0 = times[0] if self._chunk_t0 is None else self._chunk_t0
-        for i in range(k):
-            t = times[i]
-            if t - t0 >= span:
-                w.flush()  # close the chunk on a row boundary and hand it to the OS
-                t0 = t
-            for cid, cols in chans:
-                add(cid, t, dumps({name: col[i] for name, col in cols}, option=_ORJSON_OPTS),
-                    t, seq0 + i)
-        self._chunk_t0 = t0
+        cols = self._columns(block, k)
+        plan = self._plan
+        starts = np.zeros(len(cols), dtype=np.int64)
+        np.cumsum([len(c) for c in cols[:-1]], out=starts[1:])
+        src = np.frombuffer(b"".join(cols), dtype=np.uint8)
+        out = np.empty(src.shape[0] + k * plan.template_bytes, dtype=np.uint8)
+        ntop = len(TOPICS)
+        rec_off = np.empty((k, ntop), dtype=np.int64)
+        used = _encode_rows(src, starts, plan.slot_col, plan.slot_pre, plan.pre,
+                            plan.topic_slots, plan.topic_suffix, plan.chan, self._rows,
+                            time_ns, out, rec_off)
+        row_end = np.empty(k, dtype=np.int64)
+        row_end[:-1] = rec_off[1:, 0]
+        row_end[-1] = used
+        breaks = np.empty(k, dtype=np.int64)
+        nb = _chunk_breaks(time_ns, row_end, self._pend_t0, self._pend_rows, self._pend_bytes,
+                           self._chunk_span_ns, int(self.chunk_size), breaks)
+        a = 0
+        for b in [*breaks[:nb].tolist(), k]:
+            if b > a:
+                lo = int(rec_off[a, 0])
+                hi = int(row_end[b - 1])
+                if self._pend_rows == 0:
+                    self._pend_t0 = int(time_ns[a])
+                self._pend.append(out[lo:hi].tobytes())
+                self._pend_times.append(time_ns[a:b])
+                self._pend_offsets.append(rec_off[a:b] - lo + self._pend_bytes)
+                self._pend_bytes += hi - lo
+                self._pend_rows += b - a
+            if b < k:
+                self._finish_chunk()
+            a = b
         self._rows += k
-        self._last_time_ns = times[-1]
+        self._last_time_ns = int(time_ns[-1])
+        self._stats.message_count += k * ntop
+        for cid in plan.chan.tolist():
+            self._stats.channel_message_counts[cid] += k
+        if self._stats.message_start_time == 0 and self._rows == k:
+            self._stats.message_start_time = int(time_ns[0])
+        self._stats.message_end_time = max(self._stats.message_end_time, int(time_ns[-1]))
         # hand the completed chunks to the OS (not the chunk in progress)
         self._stream.flush()
+
+    def _finish_chunk(self) -> None:
+        """Compresses and writes the chunk in progress with its message indexes."""
+        if self._pend_rows == 0:
+            return
+        data = b"".join(self._pend)
+        times = np.concatenate(self._pend_times)
+        offsets = np.concatenate(self._pend_offsets)
+        self._pend, self._pend_times, self._pend_offsets = [], [], []
+        self._pend_rows = self._pend_bytes = 0
+        compressed = self._zstd.compress(data)
+        t0, t1 = int(times[0]), int(times[-1])
+        body = struct.pack("<QQQI", t0, t1, len(data), zlib.crc32(data)) + \
+            struct.pack("<I", 4) + b"zstd" + struct.pack("<Q", len(compressed))
+        chunk_start = self._pos
+        self._put(struct.pack("<BQ", Opcode.CHUNK, len(body) + len(compressed)) + body)
+        self._put(compressed)
+        chunk_length = self._pos - chunk_start
+        index_start = self._pos
+        index_offsets = {}
+        entries = np.empty((times.shape[0], 2), dtype="<u8")
+        entries[:, 0] = times
+        for t, cid in enumerate(self._plan.chan.tolist()):
+            entries[:, 1] = offsets[:, t]
+            payload = entries.tobytes()
+            index_offsets[cid] = self._pos
+            self._put(struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(payload), cid,
+                                  len(payload)) + payload)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=t0, message_end_time=t1, chunk_start_offset=chunk_start,
+            chunk_length=chunk_length, message_index_offsets=index_offsets,
+            message_index_length=self._pos - index_start, compression="zstd",
+            compressed_size=len(compressed), uncompressed_size=len(data)))
+        self._stats.chunk_count += 1
 
     def close(self, status: str, reason: str | None = None) -> None:
         """Writes the status record and the summary. Safe to call more than once."""
         if self._closed:
             return
         self._closed = True
-        w, stream = self._writer, self._stream
-        self._writer = None
-        self._stream = None
-        if w is None:
-            if stream is not None:
-                stream.close()
+        stream = self._stream
+        if stream is None:
             return
         try:
-            w.flush()  # close the chunk in progress so the status is the last data record
+            self._finish_chunk()  # the status is the last data record
             record = {"status": str(status), "samples": str(self._rows)}
             if status != "ok":
                 record["reason"] = "" if reason is None else str(reason)
-            w.add_metadata("hydrocascade.status", record)
-            w.finish()
+            self._metadata("hydrocascade.status", record)
+            self._finish()
         finally:
+            self._stream = None
             stream.close()
+
+    def _finish(self) -> None:
+        """DataEnd, the summary section (as ``mcap.writer.Writer.finish``), footer, magic."""
+        self._record(DataEnd(data_section_crc=0))
+        summary_start = self._pos
+        rb = RecordBuilder()
+        offsets: list[SummaryOffset] = []
+        groups = [(Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, self._channel_records),
+                  (Opcode.STATISTICS, [self._stats]),
+                  (Opcode.CHUNK_INDEX, self._chunk_indexes),
+                  (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
+                  (Opcode.METADATA_INDEX, self._metadata_indexes)]
+        for opcode, records in groups:
+            start = rb.count
+            for r in records:
+                r.write(rb)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
+                                         group_length=rb.count - start))
+        summary_offset_start = summary_start + rb.count
+        for o in offsets:
+            o.write(rb)
+        summary = rb.end()
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start,
+                                     summary_offset_start), crc)
+        self._put(summary)
+        self._record(Footer(summary_start=summary_start,
+                            summary_offset_start=summary_offset_start, summary_crc=crc))
+        self._put(MCAP0_MAGIC)
 
     @property
     def rows_written(self) -> int:

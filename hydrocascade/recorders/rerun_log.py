@@ -177,11 +177,11 @@ class RerunRecorder:
         self.geometry_rate_hz = geometry_rate_hz
         self.batch_seconds = batch_seconds
         self._pend_t: list[np.ndarray] = []
-        self._pend_series: list[list[np.ndarray]] = []
+        self._pend_fields: list[list[np.ndarray]] = []  # per block: one array per field
+        self._pend_poses: list[dict[str, np.ndarray]] = []
         self._pend_rows = 0
-        self._pend_geom_t: list[np.ndarray] = []
-        self._pend_bodies: list = []
-        self._pend_sites: list = []
+        self._field_keys: list[tuple[str, str]] = []  # (topic, field)
+        self._series_cols: list[tuple[str, int, int | None]] = []  # (path, field index, column)
         self._rec: rr.RecordingStream | None = None
         self._closed = False
         self._info: RunInfo | None = None
@@ -218,10 +218,12 @@ class RerunRecorder:
         for topic, fields in TOPICS.items():
             for field in fields:
                 els = _elements(field, info)
+                self._field_keys.append((topic, field))
                 for j, el in enumerate(els or [None]):
                     path = series_path(topic, field, el)
                     self._series.append((path, topic, field, None if els is None else j))
-                    self._pend_series.append([])
+                    self._series_cols.append((path, len(self._field_keys) - 1,
+                                              None if els is None else j))
                     name, colour, width = styles[path]
                     rec.log(path, rr.SeriesLines(names=[name], colors=[colour], widths=[width]),
                             static=True)
@@ -309,11 +311,11 @@ class RerunRecorder:
             return
         time_ns = np.array(block.time_ns, dtype=np.int64)  # copies: blocks may be reused
         self._pend_t.append(time_ns)
-        for pend, (_path, topic, field, j) in zip(self._pend_series, self._series, strict=True):
-            arr = block.topics[topic][field]
-            pend.append(np.array(arr if j is None else arr[:, j], dtype=np.float64))
-        if block.poses:
-            self._pend_geometry(block, time_ns)
+        # one copy per field; the series (one per element) are cut out when sent
+        self._pend_fields.append([np.array(block.topics[topic][field], dtype=np.float64)
+                                  for topic, field in self._field_keys])
+        self._pend_poses.append({k_: np.array(v) for k_, v in block.poses.items()}
+                                if block.poses else {})
         self._rows += k
         self._last_time_ns = int(time_ns[-1])
         self._pend_rows += k
@@ -326,7 +328,26 @@ class RerunRecorder:
         dt = max(1, int(time_ns[-1] - time_ns[0]) // (len(time_ns) - 1))
         return max(1, int(self.batch_seconds * 1e9 // dt))
 
-    def _pend_geometry(self, block: LogBlock, time_ns: np.ndarray) -> None:
+    def _send_pending(self) -> None:
+        rec = self._rec
+        if rec is None or not self._pend_t:
+            return
+        time_ns = np.concatenate(self._pend_t)
+        times = [rr.TimeColumn(TIMELINE, duration=time_ns.astype("timedelta64[ns]"))]
+        fields = [np.concatenate([blk[i] for blk in self._pend_fields])
+                  for i in range(len(self._field_keys))]
+        for path, f_i, j in self._series_cols:
+            col = fields[f_i] if j is None else np.ascontiguousarray(fields[f_i][:, j])
+            rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(scalars=col))
+        poses = self._pend_poses
+        self._pend_t, self._pend_fields, self._pend_poses = [], [], []
+        self._pend_rows = 0
+        if poses and all(p for p in poses):
+            self._send_geometry(rec, time_ns, {k_: np.concatenate([p[k_] for p in poses])
+                                               for k_ in poses[0]})
+
+    def _send_geometry(self, rec: rr.RecordingStream, time_ns: np.ndarray, poses: dict) -> None:
+        """Body transforms and cylinders at ``geometry_rate_hz`` (first sample of each period)."""
         if self.geometry_rate_hz:
             period = max(1, round(1e9 / self.geometry_rate_hz))
             bucket = time_ns // period
@@ -340,44 +361,17 @@ class RerunRecorder:
             self._last_bucket = int(bucket[idx[-1]])
         else:
             idx = np.arange(len(time_ns))
-        xpos = block.poses.get("body_xpos")
-        xquat = block.poses.get("body_xquat")
-        sites = block.poses.get("site_xpos")
-        self._pend_geom_t.append(time_ns[idx])
-        # fancy indexing copies
-        self._pend_bodies.append(None if xpos is None or xquat is None else
-                                 (xpos[idx], xquat[idx]))
-        self._pend_sites.append(None if sites is None else sites[idx])
-
-    def _send_pending(self) -> None:
-        rec = self._rec
-        if rec is None or not self._pend_t:
-            return
-        time_ns = np.concatenate(self._pend_t)
-        times = [rr.TimeColumn(TIMELINE, duration=time_ns.astype("timedelta64[ns]"))]
-        for pend, (path, _topic, _field, _j) in zip(self._pend_series, self._series, strict=True):
-            rec.send_columns(path, indexes=times,
-                             columns=rr.Scalars.columns(scalars=np.concatenate(pend)))
-            pend.clear()
-        self._pend_t.clear()
-        self._pend_rows = 0
-        if self._pend_geom_t:
-            self._send_geometry(rec)
-
-    def _send_geometry(self, rec: rr.RecordingStream) -> None:
-        gt, bodies, sites = self._pend_geom_t, self._pend_bodies, self._pend_sites
-        self._pend_geom_t, self._pend_bodies, self._pend_sites = [], [], []
-        if all(b is not None for b in bodies):
-            times = [rr.TimeColumn(TIMELINE, duration=np.concatenate(gt).astype("timedelta64[ns]"))]
-            xpos = np.concatenate([b[0] for b in bodies])
-            xquat = np.concatenate([b[1] for b in bodies])
+        times = [rr.TimeColumn(TIMELINE, duration=time_ns[idx].astype("timedelta64[ns]"))]
+        xpos, xquat = poses.get("body_xpos"), poses.get("body_xquat")
+        if xpos is not None and xquat is not None:
+            xpos, xquat = xpos[idx], xquat[idx]
             for b, path in self._bodies:
                 rec.send_columns(path, indexes=times, columns=rr.Transform3D.columns(
                     translation=xpos[:, b, :], quaternion=_xyzw(xquat[:, b, :])))
-        if not all(s is not None for s in sites):
+        sites = poses.get("site_xpos")
+        if sites is None:
             return
-        times = [rr.TimeColumn(TIMELINE, duration=np.concatenate(gt).astype("timedelta64[ns]"))]
-        site_xpos = np.concatenate(sites)
+        site_xpos = sites[idx]
         n = site_xpos.shape[0]
         for cpath, ib, ie, barrel, rod in self._cylinders:
             p0 = site_xpos[:, ib, :]

@@ -1,0 +1,513 @@
+#!/usr/bin/env python
+"""Benchmark of the physics-in-the-loop step (issue 4): bare MuJoCo vs the full loop vs logs.
+
+For the paper experiment on the default rig (``--set`` overrides apply to every case),
+in one process, median of ``--repeats`` runs:
+
+  (a) the bare MuJoCo loop of the same model at the same timestep (``mj_step`` from
+      Python, the arm held by the equilibrium force, no hydraulics);
+  (b) the full loop without logging (``Simulation(cfg).run()``: hydraulics, friction,
+      controller, metrics), pipelined and on one thread;
+  (c) the full loop with the MCAP and rerun logs (``run_to_directory``, as
+      ``hydrocascade simulate`` runs it);
+
+then, each in fresh processes: peak memory (maxrss) of (a), (b), (c); a 600 s run
+against a 24 s run; the start-up of the whole ``hydrocascade simulate`` command with a
+cold and a warm numba cache; the throughput of 8 independent runs on 1 and 2 processes
+(:func:`hydrocascade.batch.run_many`); and the scipy ``solve_ivp`` model of the same
+closed loop (``scripts/ivp_reference.py``) at matched accuracy. A per-part breakdown
+comes from compiled micro-loops of each kernel at the run's state.
+
+    python scripts/benchmark.py --out benchmark.json            # everything (~5 min)
+    python scripts/benchmark.py --quick --out benchmark.json    # (a)-(c) and the parts
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+from hydrocascade._jit import jit
+from hydrocascade._mjc import F_STEP1, F_STEP2, call_md
+from hydrocascade.actuators import plant_step
+from hydrocascade.controller import cascade_update
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = sys.executable
+
+
+# compiled micro-loops for the per-part costs (no Python between iterations)
+@jit
+def _step_loop(fn, m, d, n):
+    for _ in range(n):
+        call_md(fn, m, d)
+
+
+@jit
+def _mj_loop(fns, m, d, n):
+    for _ in range(n):
+        call_md(fns[F_STEP1], m, d)
+        call_md(fns[F_STEP2], m, d)
+
+
+@jit
+def _plant_loop(y, ydot, u, dt, n, args):
+    for _ in range(n):
+        plant_step(y, ydot, u, dt, *args)
+
+
+@jit
+def _ctrl_loop(q, qd, pa, pb, n, T, args):
+    for i in range(n):
+        cascade_update(i * T, q, qd, pa, pb, *args)
+
+
+def _median(xs):
+    return float(statistics.median(xs))
+
+
+def _cfg(overrides, extra=()):
+    from hydrocascade.config import load_config
+
+    return load_config(None, list(overrides) + list(extra))
+
+
+# ------------------------------------------------------------------------- (a) (b) (c)
+def bare_mujoco(cfg, repeats: int) -> dict:
+    """mj_step of the plant's model at its timestep, from Python and from a compiled loop."""
+    import mujoco
+
+    from hydrocascade._mjc import F_STEP, FNS
+    from hydrocascade.sim import Simulation
+
+    sim = Simulation(cfg)
+    m = sim.m
+    n = sim.n_steps
+    py, nb = [], []
+    for _ in range(repeats):
+        d = mujoco.MjData(m)
+        d.qpos[:] = sim.d.qpos
+        d.ctrl[:] = sim.d.ctrl  # the equilibrium force: the arm stays put
+        step = mujoco.mj_step
+        w0 = time.perf_counter()
+        for _k in range(n):
+            step(m, d)
+        py.append(time.perf_counter() - w0)
+        d2 = mujoco.MjData(m)
+        d2.qpos[:] = sim.d.qpos
+        d2.ctrl[:] = sim.d.ctrl
+        _step_loop(FNS[F_STEP], m._address, d2._address, 10)
+        w0 = time.perf_counter()
+        _step_loop(FNS[F_STEP], m._address, d2._address, n)
+        nb.append(time.perf_counter() - w0)
+    return {"steps": n, "wall_s": _median(py), "us_per_step": 1e6 * _median(py) / n,
+            "compiled_wall_s": _median(nb), "compiled_us_per_step": 1e6 * _median(nb) / n,
+            "all_wall_s": py}
+
+
+def full_loop(cfg, repeats: int, pipeline: bool) -> dict:
+    from hydrocascade.sim import Simulation
+
+    walls, cpus, setup = [], [], []
+    res = None
+    for _ in range(repeats):
+        s0 = time.perf_counter()
+        sim = Simulation(cfg)
+        setup.append(time.perf_counter() - s0)
+        c0 = time.process_time()
+        w0 = time.perf_counter()
+        res = sim.run(pipeline=pipeline)
+        walls.append(time.perf_counter() - w0)
+        cpus.append(time.process_time() - c0)
+    n = sim.n_steps
+    j = res.metrics["joints"][res.joint_names[0]]
+    return {"pipeline": pipeline, "steps": n, "wall_s": _median(walls),
+            "us_per_step": 1e6 * _median(walls) / n, "cpu_s": _median(cpus),
+            "cpu_us_per_step": 1e6 * _median(cpus) / n, "setup_s": _median(setup),
+            "all_wall_s": walls, "rms_error": j["rms_error"], "max_abs_error": j["max_abs_error"]}
+
+
+def logged_loop(cfg, repeats: int, pipeline: bool) -> dict:
+    from hydrocascade.runner import run_to_directory
+
+    env_before = os.environ.get("HYDROCASCADE_PIPELINE")
+    os.environ["HYDROCASCADE_PIPELINE"] = "1" if pipeline else "0"
+    walls, totals, cpus = [], [], []
+    sizes = {}
+    try:
+        for _ in range(repeats):
+            out = Path(tempfile.mkdtemp(prefix="hc-bench-"))
+            try:
+                c0 = time.process_time()
+                w0 = time.perf_counter()
+                oc = run_to_directory(cfg, out / "run", handle_signals=False)
+                totals.append(time.perf_counter() - w0)
+                cpus.append(time.process_time() - c0)
+                walls.append(oc.result.wall_time)
+                sizes = {f: (out / "run" / f).stat().st_size for f in ("run.mcap", "run.rrd")}
+            finally:
+                shutil.rmtree(out, ignore_errors=True)
+    finally:
+        if env_before is None:
+            os.environ.pop("HYDROCASCADE_PIPELINE", None)
+        else:
+            os.environ["HYDROCASCADE_PIPELINE"] = env_before
+    n = int(round(cfg.simulation.duration / cfg.simulation.timestep))
+    return {"pipeline": pipeline, "steps": n, "wall_s": _median(walls),
+            "us_per_step": 1e6 * _median(walls) / n, "run_to_directory_s": _median(totals),
+            "cpu_s": _median(cpus), "real_time_factor": cfg.simulation.duration / _median(totals),
+            "file_bytes": sizes, "all_wall_s": walls}
+
+
+# --------------------------------------------------------------------------- the parts
+def parts(cfg, repeats: int) -> dict:
+    """Per-step cost of each part, from compiled micro-loops at the run's own states."""
+    import numpy as np
+
+    from hydrocascade._mjc import FNS
+    from hydrocascade.recorders.mcap_log import McapRecorder
+    from hydrocascade.recorders.rerun_log import RerunRecorder
+    from hydrocascade.sim import Simulation
+
+    # a run to 1 s, kept: the states and the log blocks the parts see
+    class Keep:
+        def __init__(self):
+            self.blocks = []
+
+        def open(self, info):
+            pass
+
+        def write(self, b):
+            self.blocks.append(b.copy())
+
+        def close(self, *a):
+            pass
+
+    sim = Simulation(cfg)
+    keep = Keep()
+    res = sim.run([keep], pipeline=False)
+    info = sim.run_info()
+    n = 20000
+    dt = sim.dt
+    out = {}
+    # MuJoCo: mj_step1 + mj_step2 of the plant at the run's final state, force held
+    best = []
+    for _ in range(repeats):
+        import mujoco
+        d = mujoco.MjData(sim.m)
+        d.qpos[:], d.qvel[:], d.ctrl[:] = sim.d.qpos, 0.0, sim.d.ctrl
+        _mj_loop(FNS, sim.m._address, d._address, 10)
+        w0 = time.perf_counter()
+        _mj_loop(FNS, sim.m._address, d._address, n)
+        best.append((time.perf_counter() - w0) / n)
+    out["mujoco_us_per_step"] = 1e6 * _median(best)
+    act = sim.actuators
+    y, ydot = sim.arm.y(sim.d), sim.arm.ydot(sim.d)
+    u = np.full(sim.n_c, 1.5)  # open: flows, pressures and friction all active
+    best = []
+    for _ in range(repeats):
+        _plant_loop(y, ydot, u, dt, 10, act.kernel_args())
+        w0 = time.perf_counter()
+        _plant_loop(y, ydot, u, dt, n, act.kernel_args())
+        best.append((time.perf_counter() - w0) / n)
+    out["hydraulics_friction_us_per_step"] = 1e6 * _median(best)
+    c = sim.controller
+    q, qd = sim.d.qpos[sim.arm.qpos_adr].copy(), sim.d.qvel[sim.arm.dof_adr].copy()
+    best = []
+    for _ in range(repeats):
+        _ctrl_loop(q, qd, act.p_a.copy(), act.p_b.copy(), 10, c.T, c.kernel_args)
+        w0 = time.perf_counter()
+        _ctrl_loop(q, qd, act.p_a.copy(), act.p_b.copy(), n, c.T, c.kernel_args)
+        best.append((time.perf_counter() - w0) / n)
+    out["controller_us_per_sample"] = 1e6 * _median(best)
+    out["controller_us_per_step"] = out["controller_us_per_sample"] / sim.ctrl_every
+    # logging: the recorders on the run's blocks, per simulated second and per step
+    sim_s = res.t_end
+    for name, cls in (("mcap", McapRecorder), ("rerun", RerunRecorder)):
+        best = []
+        for _ in range(repeats):
+            tmp = Path(tempfile.mkdtemp(prefix="hc-bench-"))
+            try:
+                r = cls(tmp / f"run.{name}")
+                w0 = time.perf_counter()
+                r.open(info)
+                for b in keep.blocks:
+                    r.write(b)
+                r.close("ok")
+                best.append(time.perf_counter() - w0)
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
+        out[f"{name}_s_per_sim_s"] = _median(best) / sim_s
+        out[f"{name}_us_per_step"] = 1e6 * _median(best) / sim_s * dt
+    # metrics, envelope checks, block hand-over: what the loop's Python does per block
+    from hydrocascade.analysis import MetricsAccumulator
+    acc = MetricsAccumulator(sim.trajectory.phases(), list(sim.arm.joint_names),
+                             list(sim.arm.cylinder_names), cfg.valve.command_limit)
+    w0 = time.perf_counter()
+    for b in keep.blocks:
+        acc.update(b)
+    out["metrics_us_per_step"] = 1e6 * (time.perf_counter() - w0) / sim_s * dt
+    out["steps_per_controller_sample"] = sim.ctrl_every
+    out["steps_per_log_row"] = sim.log_every
+    return out
+
+
+# ------------------------------------------------------------ in fresh processes
+_CASE = textwrap.dedent("""
+    import json, resource, sys, time, tempfile, shutil, os
+    from pathlib import Path
+    from hydrocascade.config import load_config
+    case, overrides = sys.argv[1], json.loads(sys.argv[2])
+    cfg = load_config(None, overrides)
+    t0 = time.perf_counter()
+    if case == "a":
+        import mujoco
+        from hydrocascade.sim import Simulation
+        sim = Simulation(cfg); d = mujoco.MjData(sim.m); d.qpos[:] = sim.d.qpos
+        d.ctrl[:] = sim.d.ctrl
+        for _ in range(sim.n_steps):
+            mujoco.mj_step(sim.m, d)
+    elif case == "b":
+        from hydrocascade.sim import Simulation
+        Simulation(cfg).run()
+    else:
+        from hydrocascade.runner import run_to_directory
+        out = Path(tempfile.mkdtemp(prefix="hc-bench-"))
+        try:
+            run_to_directory(cfg, out / "run", handle_signals=False)
+        finally:
+            shutil.rmtree(out, ignore_errors=True)
+    print(json.dumps({"maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                      "wall_s": time.perf_counter() - t0}))
+""")
+
+
+def in_process(case: str, overrides: list[str]) -> dict:
+    p = subprocess.run([PY, "-c", _CASE, case, json.dumps(overrides)], capture_output=True,
+                       text=True, cwd=ROOT, timeout=3600)
+    if p.returncode:
+        raise RuntimeError(f"case {case}: {p.stderr[-2000:]}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def startup(overrides: list[str]) -> dict:
+    """The whole ``hydrocascade simulate`` command, cold and warm numba cache.
+
+    The cold case runs a copy of the package in a fresh directory (its own empty
+    in-tree numba cache), so the shared cache of the working tree is left alone.
+    """
+    tmp = Path(tempfile.mkdtemp(prefix="hc-bench-start-"))
+    try:
+        pkg = tmp / "src" / "hydrocascade"
+        shutil.copytree(ROOT / "hydrocascade", pkg,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+        shutil.copytree(ROOT / "models", pkg / "models",
+                        ignore=shutil.ignore_patterns("__pycache__"))
+        env = dict(os.environ, PYTHONPATH=str(tmp / "src"))
+        cmd = [PY, "-c", "import sys; from hydrocascade.cli import main; sys.exit(main())",
+               "simulate"] + [a for o in overrides for a in ("--set", o)]
+        out = {}
+        for label in ("cold", "warm", "warm_again"):
+            for what, extra in (("paper_24s", []), ("start_only", ["--duration", "0.001"])):
+                if label == "cold" and what == "start_only":
+                    continue
+                d = tmp / f"run-{label}-{what}"
+                w0 = time.perf_counter()
+                p = subprocess.run(cmd + extra + ["--out", str(d)], env=env, cwd=tmp,
+                                   capture_output=True, text=True, timeout=3600)
+                wall = time.perf_counter() - w0
+                if p.returncode:
+                    raise RuntimeError(f"simulate ({label}): {p.stderr[-2000:]}")
+                out[f"{label}_{what}_s"] = wall
+        p = subprocess.run([PY, "-X", "importtime", "-c", "import hydrocascade.runner, "
+                            "hydrocascade.recorders.mcap_log, hydrocascade.recorders.rerun_log"],
+                           env=env, cwd=tmp, capture_output=True, text=True)
+        tops = []
+        for line in p.stderr.splitlines():
+            parts_ = line.split("|")
+            if len(parts_) == 3 and parts_[2].strip() and not parts_[2].startswith("  "):
+                try:
+                    tops.append((int(parts_[1]) / 1e6, parts_[2].strip()))
+                except ValueError:
+                    pass
+        out["import_top_level_s"] = {name: round(s, 3)
+                                     for s, name in sorted(tops, reverse=True)[:8]}
+        return out
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def throughput(overrides: list[str], runs: int = 8) -> dict:
+    from hydrocascade.batch import run_many
+
+    cfgs = [_cfg(overrides) for _ in range(runs)]
+    out = {"runs": runs}
+    for jobs in (1, 2):
+        tmp = Path(tempfile.mkdtemp(prefix="hc-bench-batch-"))
+        try:
+            w0 = time.perf_counter()
+            sums = run_many(cfgs, [tmp / f"r{i}" for i in range(runs)], jobs=jobs, logs=True)
+            out[f"jobs{jobs}_s"] = time.perf_counter() - w0
+            assert all(s["status"] == "ok" for s in sums)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    out["speedup"] = out["jobs1_s"] / out["jobs2_s"]
+    out["runs_per_minute_jobs2"] = 60.0 * runs / out["jobs2_s"]
+    return out
+
+
+def ivp(overrides: list[str], rtols: list[float], reference: dict | None) -> dict:
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import ivp_reference
+
+    out = {"runs": []}
+    for rtol in rtols:
+        r = ivp_reference.simulate(_cfg(overrides), rtol=rtol)
+        if reference:
+            r["rms_rel_to_reference"] = abs(r["rms"] - reference["rms"]) / reference["rms"]
+            r["max_rel_to_reference"] = abs(r["max"] - reference["max"]) / reference["max"]
+        out["runs"].append(r)
+        print(f"  solve_ivp rtol={rtol:g}: {r['wall_s']:.1f} s, RMS {r['rms']:.6e}, "
+              f"max {r['max']:.6e}", flush=True)
+    return out
+
+
+def load_reference(path: Path) -> dict | None:
+    """The converged reference of the convergence study (compensation), if present."""
+    if not path.is_file():
+        return None
+    d = json.loads(path.read_text())
+    ref = d["reference"]
+    for r in d["rows"]:
+        if (r["compensation"] and r["dt"] == ref["timestep"]
+                and r["substeps"] == ref["hydraulic_substeps"]):
+            return {"rms": r["rms"], "max": r["max"], "timestep": r["dt"],
+                    "hydraulic_substeps": r["substeps"]}
+    return None
+
+
+# ------------------------------------------------------------------------------ report
+def targets(res: dict) -> dict:
+    a, bt, c = res["a_bare_mujoco"], res["b_full_loop"], res["c_logged"]
+    b1 = bt["one_thread"]
+    t = {
+        "full_loop_vs_bare_mujoco": {"measured": b1["us_per_step"] / a["us_per_step"],
+                                     "target": "<= 2.0"},
+        "logging_overhead": {"measured": c["one_thread"]["wall_s"] / b1["wall_s"] - 1.0,
+                             "measured_pipelined": c["pipelined"]["wall_s"] / b1["wall_s"] - 1.0,
+                             "target": "<= 0.50"},
+        "real_time_factor_with_logs": {"measured": c["one_thread"]["real_time_factor"],
+                                       "measured_pipelined": c["pipelined"]["real_time_factor"],
+                                       "target": ">= 30"},
+    }
+    t["full_loop_vs_bare_mujoco"]["ok"] = t["full_loop_vs_bare_mujoco"]["measured"] <= 2.0
+    t["logging_overhead"]["ok"] = t["logging_overhead"]["measured"] <= 0.5
+    t["real_time_factor_with_logs"]["ok"] = t["real_time_factor_with_logs"]["measured"] >= 30
+    if "startup" in res:
+        s = res["startup"]["warm_paper_24s_s"]
+        t["process_with_startup"] = {"measured_s": s, "target": "< 3 s", "ok": s < 3.0}
+    if "memory" in res:
+        dm = res["memory"]["c_600s"]["maxrss_mb"] - res["memory"]["c"]["maxrss_mb"]
+        t["memory_flat"] = {"measured_mb": dm, "target": "<= 50 MB", "ok": dm <= 50}
+    if "throughput" in res:
+        sp = res["throughput"]["speedup"]
+        t["throughput_2_cores"] = {"measured": sp, "target": ">= 1.8", "ok": sp >= 1.8}
+    if "ivp" in res and res["ivp"]["runs"]:
+        best = res["ivp"]["runs"][-1]
+        t["vs_solve_ivp"] = {"speed_ratio": best["wall_s"] / b1["wall_s"],
+                             "ivp_rtol": best["rtol"], "target": "> 1 at matched accuracy",
+                             "ok": best["wall_s"] > b1["wall_s"]}
+    return t
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="benchmark.json")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--quick", action="store_true", help="(a)-(c) and the parts only")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--ivp-rtol", type=float, nargs="*", default=[1e-6, 1e-8])
+    p.add_argument("--reference", default=str(ROOT / "docs" / "convergence.json"),
+                   help="convergence study JSON (its converged reference run)")
+    a = p.parse_args(argv)
+    cfg = _cfg(a.overrides)
+    res = {"meta": {
+        "when": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "python": platform.python_version(), "overrides": a.overrides,
+        "timestep": cfg.simulation.timestep,
+        "hydraulic_substeps": cfg.simulation.hydraulic_substeps,
+        "duration": cfg.simulation.duration, "repeats": a.repeats,
+        "loadavg_before": os.getloadavg()}}
+    import mujoco
+
+    import hydrocascade
+    res["meta"].update(hydrocascade=hydrocascade.__version__, mujoco=mujoco.__version__)
+    print(f"benchmark: dt = {cfg.simulation.timestep:g} s, "
+          f"{cfg.simulation.hydraulic_substeps} sub-steps, {cfg.simulation.duration:g} s",
+          flush=True)
+    # warm the caches (numba, imports) before timing
+    from hydrocascade.sim import Simulation
+    Simulation(_cfg(a.overrides, ["simulation.duration=0.05"])).run()
+    res["a_bare_mujoco"] = bare_mujoco(cfg, a.repeats)
+    print(f"  (a) bare MuJoCo {res['a_bare_mujoco']['us_per_step']:.2f} us/step", flush=True)
+    res["b_full_loop"] = {"one_thread": full_loop(cfg, a.repeats, False),
+                          "pipelined": full_loop(cfg, a.repeats, True)}
+    print(f"  (b) full loop {res['b_full_loop']['one_thread']['us_per_step']:.2f} us/step "
+          f"(pipelined {res['b_full_loop']['pipelined']['us_per_step']:.2f})", flush=True)
+    res["c_logged"] = {"one_thread": logged_loop(cfg, a.repeats, False),
+                       "pipelined": logged_loop(cfg, a.repeats, True)}
+    print(f"  (c) with logs {res['c_logged']['one_thread']['us_per_step']:.2f} us/step "
+          f"(pipelined {res['c_logged']['pipelined']['us_per_step']:.2f})", flush=True)
+    res["parts"] = parts(_cfg(a.overrides, ["simulation.duration=1.0"]), a.repeats)
+    print("  parts:", {k: round(v, 3) for k, v in res["parts"].items()}, flush=True)
+    if not a.quick:
+        res["memory"] = {k: in_process(k, a.overrides) for k in ("a", "b", "c")}
+        res["memory"]["c_600s"] = in_process("c", a.overrides + ["simulation.duration=600"])
+        print("  memory:", res["memory"], flush=True)
+        res["startup"] = startup(a.overrides)
+        print("  start-up:", res["startup"], flush=True)
+        res["throughput"] = throughput(a.overrides)
+        print("  throughput:", res["throughput"], flush=True)
+        res["ivp"] = ivp(a.overrides, a.ivp_rtol, load_reference(Path(a.reference)))
+        res["ivp"]["reference"] = load_reference(Path(a.reference))
+        res["ivp"]["hydrocascade"] = {k: res["b_full_loop"]["one_thread"][k]
+                                      for k in ("wall_s", "rms_error", "max_abs_error")}
+    res["meta"]["loadavg_after"] = os.getloadavg()
+    res["targets"] = targets(res)
+    Path(a.out).write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
+    print_table(res)
+    return 0
+
+
+def print_table(res: dict) -> None:
+    a, b, c = res["a_bare_mujoco"], res["b_full_loop"], res["c_logged"]
+    print("\n| case | us/step | wall (s) | ratio |")
+    print("|---|---:|---:|---:|")
+    print(f"| (a) bare MuJoCo (Python loop) | {a['us_per_step']:.2f} | {a['wall_s']:.3f} | 1 |")
+    print(f"| (a') bare MuJoCo (compiled loop) | {a['compiled_us_per_step']:.2f} | "
+          f"{a['compiled_wall_s']:.3f} | |")
+    for k in ("one_thread", "pipelined"):
+        print(f"| (b) full loop, {k} | {b[k]['us_per_step']:.2f} | {b[k]['wall_s']:.3f} | "
+              f"(b)/(a) = {b[k]['us_per_step'] / a['us_per_step']:.2f} |")
+    for k in ("one_thread", "pipelined"):
+        print(f"| (c) with MCAP + rerun, {k} | {c[k]['us_per_step']:.2f} | {c[k]['wall_s']:.3f} | "
+              f"(c)/(b) = {c[k]['wall_s'] / b['one_thread']['wall_s']:.2f}, "
+              f"{c[k]['real_time_factor']:.1f}x real time (whole run) |")
+    print("\ntargets:")
+    for k, v in res["targets"].items():
+        print(f"  {k}: {v}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,58 @@
+"""run_many: parallel runs give exactly what the same runs give one after the other."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hydrocascade.batch import run_many
+from hydrocascade.config import load_config
+from hydrocascade.runner import summary_dict
+from hydrocascade.sim import Simulation
+
+
+def _configs():
+    return [load_config(None, ["simulation.duration=0.3", f"controller.gains.K_D={kd}"])
+            for kd in (200.0, 300.0)] + \
+        [load_config(None, ["simulation.duration=0.3", "controller.friction_compensation=false"])]
+
+
+def _strip(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k != "wall_time"}
+
+
+def test_run_many_equals_sequential_runs(tmp_path):
+    cfgs = _configs()
+    sequential = [_strip(summary_dict(c, Simulation(c).run(pipeline=False))) for c in cfgs]
+    dirs = [tmp_path / f"run{i}" for i in range(len(cfgs))]
+    parallel = run_many(cfgs, dirs, jobs=2, logs=True)
+    assert [_strip(s) for s in parallel] == sequential  # bit-identical metrics, in order
+    for d, s in zip(dirs, parallel, strict=True):
+        on_disk = json.loads((d / "summary.json").read_text())
+        assert on_disk["metrics"] == json.loads(json.dumps(s["metrics"]))
+        assert (d / "run.mcap").is_file() and (d / "run.rrd").is_file()
+    # no directories: summaries only, the same numbers
+    assert [_strip(s) for s in run_many(cfgs, None, jobs=2)] == sequential
+
+
+def test_run_many_pipelined_run_is_the_same_run():
+    cfg = _configs()[0]
+    a = Simulation(cfg).run(pipeline=True, keep_history=True)
+    b = Simulation(cfg).run(pipeline=False, keep_history=True)
+    assert a.metrics == b.metrics and a.events == b.events and a.t_end == b.t_end
+    for topic in ("/arm/state", "/cylinder/state", "/controller/state"):
+        for f, arr in a.history[topic].items():
+            assert (arr == b.history[topic][f]).all(), (topic, f)
+
+
+def test_run_many_errors(tmp_path):
+    cfgs = _configs()[:1]
+    with pytest.raises(ValueError):
+        run_many(cfgs, [tmp_path / "a", tmp_path / "b"])
+    bad = [load_config(None, ["simulation.duration=0.2"])]
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "summary.json").write_text("{}")
+    out = run_many(bad, [tmp_path / "taken"], jobs=1, errors="return")
+    assert out[0]["status"] == "error" and "already holds a run" in out[0]["reason"]
+    assert run_many([], None) == []
