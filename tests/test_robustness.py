@@ -377,7 +377,8 @@ def test_nan_in_the_state_is_reported_not_reset():
             sim_.d.qvel[:] = np.nan
             poisoned.append(t)
 
-    res = sim_.run(progress=progress, keep_history=True)
+    # without the pipeline: the state is poisoned between blocks, not under a running one
+    res = sim_.run(progress=progress, keep_history=True, pipeline=False)
     assert res.status == "diverged", res
     assert "non-finite" in res.reason or "MuJoCo" in res.reason
     assert res.t_end >= poisoned[0]  # the clock never went back to 0
@@ -402,7 +403,7 @@ def test_nan_from_the_plant_is_reported(tmp_path):
             def prog(t, total):
                 if t > 0.2:
                     self.actuators.p_a[:] = np.nan
-            return super().run(*a, progress=prog, **kw)
+            return super().run(*a, progress=prog, pipeline=False, **kw)
 
     runner_mod.Simulation = Poisoned
     try:
@@ -427,7 +428,7 @@ def test_mujoco_warnings_go_into_the_reason_not_into_the_cwd(tmp_path, cwd):
             def prog(t, total):
                 if t > 0.2:
                     self.d.qvel[:] = np.nan
-            return super().run(*a, progress=prog, **kw)
+            return super().run(*a, progress=prog, pipeline=False, **kw)
 
     runner_mod.Simulation = Poisoned
     try:
