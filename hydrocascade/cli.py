@@ -174,6 +174,18 @@ def cmd_experiment(args) -> int:
     raise ConfigError(f"experiment {args.name!r}: unknown (available: {', '.join(EXPERIMENTS)})")
 
 
+def cmd_sweep(args) -> int:
+    from .sweep import sweep_main
+
+    return sweep_main(args)
+
+
+def cmd_sweep_plot(args) -> int:
+    from .sweep_plot import sweep_plot_main
+
+    return sweep_plot_main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hydrocascade", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -224,6 +236,38 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("config", help="print the fully resolved configuration as TOML")
     _add_config_args(c)
     c.set_defaults(func=cmd_config)
+
+    w = sub.add_parser("sweep", help="a study: parameter sweep / Monte Carlo over many runs "
+                       "(docs/studies.md)")
+    w.add_argument("spec", help="study spec (TOML)")
+    w.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="local worker processes (default) or a Ray cluster")
+    w.add_argument("--address", help="ray: join this cluster (default: start a local one)")
+    w.add_argument("--jobs", type=int, help="workers (default: one per core)")
+    w.add_argument("--out", help="study directory (default runs/sweeps/<name>); the same "
+                   "--out again resumes")
+    w.add_argument("--logs", choices=["none", "summary", "full"], default="none",
+                   help="per-sample run directories: none, summary (config.toml, "
+                   "summary.json) or full (also run.mcap, run.rrd)")
+    w.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key of the base configuration")
+    w.add_argument("--force", action="store_true", help="discard results already in --out")
+    w.add_argument("--quiet", action="store_true", help="no progress bar")
+    w.set_defaults(func=cmd_sweep)
+
+    wp = sub.add_parser("sweep-plot", help="figures from a sweep's results table")
+    wp.add_argument("results", help="results.parquet, results.csv or the study directory")
+    wp.add_argument("--x", help="parameter on the x axis")
+    wp.add_argument("--y", help="second parameter (heat map)")
+    wp.add_argument("--metric", help="column to plot (default: the rest-phase RMS error)")
+    wp.add_argument("--by", help="one curve (or panel) per value of this parameter")
+    wp.add_argument("--where", action="append", metavar="COLUMN=VALUE",
+                    help="only the rows with this value")
+    wp.add_argument("--gain-map", action="store_true",
+                    help="metric over (K_obs, K_D) with the Eq. 19 / Eq. 20 regions")
+    wp.add_argument("--title")
+    wp.add_argument("--out", help="PNG file (default: <study>/plots/...)")
+    wp.set_defaults(func=cmd_sweep_plot)
     return p
 
 
