@@ -265,6 +265,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="only the rows with this value")
     wp.add_argument("--gain-map", action="store_true",
                     help="metric over (K_obs, K_D) with the Eq. 19 / Eq. 20 regions")
+    wp.add_argument("--threshold", type=float,
+                    help="gain map: mark samples whose metric exceeds this as not converged")
     wp.add_argument("--title")
     wp.add_argument("--out", help="PNG file (default: <study>/plots/...)")
     wp.set_defaults(func=cmd_sweep_plot)

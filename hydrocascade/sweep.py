@@ -141,7 +141,7 @@ _PARAM_KEYS = ("key", "keys", "name", "target", "relative", "values", "range", "
                "sampling", "distribution", "low", "high", "mean", "std", "median", "sigma",
                "truncate")
 _PLOT_KEYS = ("kind", "x", "y", "metric", "by", "file", "title", "logx", "logy", "logc",
-              "where")
+              "where", "threshold")
 _DIST_PARAMS = {"uniform": ("low", "high"), "normal": ("mean", "std"),
                 "lognormal": ("median", "sigma")}
 
@@ -823,8 +823,14 @@ def hold_friction_stats(history: dict, phases, cylinder_names, t_end: float) -> 
     return out
 
 
-def residual_stats(history: dict, joint_names, window: float = 1.0) -> dict:
-    """max |q - q_d| over the run's last ``window`` seconds, per joint and overall."""
+def residual_stats(history: dict, joint_names, cylinder_names, window: float = 1.0) -> dict:
+    """The residual set: the run's last ``window`` seconds.
+
+    ``residual.max_abs_error``: max |q - q_d| (per joint and over all); ``residual.
+    valve_command_std``: the standard deviation of the valve command (per cylinder and
+    the largest), near 0 when the loop has come to rest, volts when it is in a limit cycle
+    (the valve banging between the dead-zone edges or the command limits).
+    """
     t = history["time"]
     if t.size == 0:
         return {}
@@ -833,6 +839,11 @@ def residual_stats(history: dict, joint_names, window: float = 1.0) -> dict:
     per = np.max(np.abs(e[sel]), axis=0)
     out = {f"residual.{j}.max_abs_error": float(per[i]) for i, j in enumerate(joint_names)}
     out["residual.max_abs_error"] = float(np.max(per)) if per.size else float("nan")
+    u = history["/cylinder/state"]["valve_command"][sel]
+    su = np.std(u, axis=0)
+    out.update({f"residual.{c}.valve_command_std": float(su[i])
+                for i, c in enumerate(cylinder_names)})
+    out["residual.valve_command_std"] = float(np.max(su)) if su.size else float("nan")
     return out
 
 
@@ -919,7 +930,7 @@ def run_sample(task: dict) -> dict:
             phases = make_trajectory(cfg, hold).phases()
             row.update(hold_friction_stats(res.history, phases, res.cylinder_names,
                                            res.t_end))
-            row.update(residual_stats(res.history, res.joint_names))
+            row.update(residual_stats(res.history, res.joint_names, res.cylinder_names))
         if task.get("gain_conditions", True):
             row.update(gain_stats(cfg))
     except ConfigError as e:

@@ -1,7 +1,7 @@
 """Figures from a sweep's results table (``hydrocascade sweep-plot``, ``[[plot]]`` tables).
 
 * a metric against one parameter (``x``): every sample as a point, and where x takes
-  few values the mean per x as a line (min-max band), one colour per value of ``by``;
+  few values the median per x as a line (min-max band), one colour per value of ``by``;
 * a metric over two parameters (``x``, ``y``): a heat map of the mean per cell when the
   samples form a grid (one panel per value of ``by``), a coloured scatter otherwise;
 * the gain map (``kind = "gain_map"``): the metric over (K_obs, K_D), with the regions
@@ -139,7 +139,7 @@ def plot_metric(cols: dict, out: str | Path, *, x: str, metric: str | None = Non
                        label=label if label else None, edgecolors="none")
             ux = np.unique(xv[good])
             if 1 < ux.size <= 30 and ux.size < good.sum():
-                mean = np.array([np.mean(m[good & (xv == u)]) for u in ux])
+                mean = np.array([np.median(m[good & (xv == u)]) for u in ux])
                 lo = np.array([np.min(m[good & (xv == u)]) for u in ux])
                 hi = np.array([np.max(m[good & (xv == u)]) for u in ux])
                 ax.plot(ux, mean, "-", color=color, lw=1.6)
@@ -243,8 +243,13 @@ def eq_boundaries(base: Config, k_obs: np.ndarray) -> tuple[float, np.ndarray]:
     """
     import dataclasses
 
+    from .config import to_toml
     from .gains import evaluate
 
+    key = (to_toml(base), tuple(float(k) for k in k_obs))
+    if key in _BOUNDS:
+        b19, b20 = _BOUNDS[key]
+        return b19, b20.copy()
     b19 = math.inf
     b20 = np.full(k_obs.size, -math.inf)
     for i, k in enumerate(k_obs):
@@ -256,14 +261,22 @@ def eq_boundaries(base: Config, k_obs: np.ndarray) -> tuple[float, np.ndarray]:
                 b19 = min(b19, c.bound)
             elif c.name == "Eq. 20":
                 b20[i] = max(b20[i], c.bound)
+    _BOUNDS[key] = (b19, b20.copy())
     return b19, b20
+
+
+_BOUNDS: dict = {}  # (base config, K_obs axis) -> boundaries (several maps of one study)
 
 
 def plot_gain_map(cols: dict, meta: dict, base: Config, out: str | Path, *,
                   x: str | None = None, y: str | None = None, metric: str | None = None,
                   where: dict | None = None, logc: bool | None = None,
-                  title: str | None = None) -> Path:
-    """The metric over (K_obs, K_D) with the Eq. 19 and Eq. 20 regions drawn on top."""
+                  title: str | None = None, threshold: float | None = None) -> Path:
+    """The metric over (K_obs, K_D) with the Eq. 19 and Eq. 20 regions drawn on top.
+
+    ``threshold``: samples whose metric is above it (or that are not ok) are marked as
+    not converged (a white dot).
+    """
     plt = _plt()
     x = x or _param_by_key(meta, "controller.gains.K_obs")
     y = y or _param_by_key(meta, "controller.gains.K_D")
@@ -312,10 +325,13 @@ def plot_gain_map(cols: dict, meta: dict, base: Config, out: str | Path, *,
         if np.any(sel):
             ax.scatter(xv[sel], yv[sel], marker="s", s=14, color="black",
                        label="exact N_2 block condition fails")
-    both = (kd < b19) & (b20 < yl[1])
-    if np.any(both):
-        ax.fill_between(kd, np.clip(b20, yl[0], yl[1]), yl[1], where=both, color="white",
-                        alpha=0.12, lw=0, label="Eq. 19 and Eq. 20 hold (sufficient region)")
+    if threshold is not None:
+        nc = keep & status & np.isfinite(m) & (m > threshold)
+        if np.any(nc):
+            ax.scatter(xv[nc], yv[nc], marker="o", s=10, color="white", edgecolors="black",
+                       linewidths=0.5, label=f"not converged: {metric} > {threshold:g}")
+    ax.plot([], [], " ", label="Eq. 19 and Eq. 20 both hold (the paper's sufficient "
+            "conditions): the region free of hatching")
     ax.set_xlim(*xl)
     ax.set_ylim(*yl)
     if logx:
@@ -345,7 +361,8 @@ def plot_from_spec(cols: dict, meta: dict, spec: dict, out_dir: Path, base: Conf
     if kind == "gain_map":
         return plot_gain_map(cols, meta, base, out, x=spec.get("x"), y=spec.get("y"),
                              metric=spec.get("metric"), where=spec.get("where"),
-                             logc=spec.get("logc"), title=spec.get("title"))
+                             logc=spec.get("logc"), title=spec.get("title"),
+                             threshold=spec.get("threshold"))
     return plot_metric(cols, out, x=spec["x"], metric=spec.get("metric"), y=spec.get("y"),
                        by=spec.get("by"), where=spec.get("where"), logx=spec.get("logx"),
                        logy=spec.get("logy"), logc=spec.get("logc"), title=spec.get("title"))
@@ -375,7 +392,7 @@ def sweep_plot_main(args) -> int:
         base = load_config(base_toml) if base_toml.is_file() else load_config()
         out = Path(args.out) if args.out else root / "plots" / "gain_map.png"
         p = plot_gain_map(cols, meta, base, out, x=args.x, y=args.y, metric=args.metric,
-                          where=where, title=args.title)
+                          where=where, title=args.title, threshold=args.threshold)
     else:
         if not args.x:
             params = meta.get("columns") or []
