@@ -193,7 +193,7 @@ class Simulation:
         ctrl = self.controller
         n_j, n_c = self.n_j, self.n_c
         if pipeline is None:
-            pipeline = pipeline_default()
+            pipeline = pipeline_default(bool(recorders))
         bufs = [_LogBuffer(block_size, n_j, n_c, m.nbody, m.nsite) for _ in range(2)]
         metrics = MetricsAccumulator(self.trajectory.phases(), list(arm.joint_names),
                                      list(arm.cylinder_names), cfg.valve.command_limit)
@@ -371,13 +371,17 @@ class Simulation:
                          joint_names=arm.joint_names, cylinder_names=arm.cylinder_names)
 
 
-def pipeline_default() -> bool:
+def pipeline_default(recording: bool = True) -> bool:
     """Whether :meth:`Simulation.run` pipelines by default: ``HYDROCASCADE_PIPELINE`` = 0 or 1
-    if set (batch workers set 0), else when the machine has more than one core."""
+    if set (batch workers set 0), else when there are logs to write and more than one core.
+
+    Without logs there is little to hide (metrics and checks, about 0.3 ms a block) and the
+    hand-over between the threads costs about as much (docs/performance.md).
+    """
     env = os.environ.get("HYDROCASCADE_PIPELINE", "").strip()
     if env in ("0", "1"):
         return env == "1"
-    return (os.cpu_count() or 1) > 1
+    return recording and (os.cpu_count() or 1) > 1
 
 
 def _warning_count(d) -> int:

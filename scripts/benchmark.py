@@ -37,7 +37,8 @@ import textwrap
 import time
 from pathlib import Path
 
-from hydrocascade._jit import jit
+from numba import njit
+
 from hydrocascade._mjc import F_STEP1, F_STEP2, call_md
 from hydrocascade.actuators import plant_step
 from hydrocascade.controller import cascade_update
@@ -46,27 +47,28 @@ ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 
 
-# compiled micro-loops for the per-part costs (no Python between iterations)
-@jit
+# compiled micro-loops for the per-part costs (no Python between iterations); not cached on
+# disk, so that they never inline a stale copy of the package's kernels
+@njit
 def _step_loop(fn, m, d, n):
     for _ in range(n):
         call_md(fn, m, d)
 
 
-@jit
+@njit
 def _mj_loop(fns, m, d, n):
     for _ in range(n):
         call_md(fns[F_STEP1], m, d)
         call_md(fns[F_STEP2], m, d)
 
 
-@jit
+@njit
 def _plant_loop(y, ydot, u, dt, n, args):
     for _ in range(n):
         plant_step(y, ydot, u, dt, *args)
 
 
-@jit
+@njit
 def _ctrl_loop(q, qd, pa, pb, n, T, args):
     for i in range(n):
         cascade_update(i * T, q, qd, pa, pb, *args)

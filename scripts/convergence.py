@@ -7,14 +7,18 @@ every number of hydraulic sub-steps, and compares the tracking metrics of joint 
 (RMS and max |q1 - q_d1| over the run and per phase) with
 
 * the same run at dt / 2 (the "halving" criterion: RMS changes by less than 1 %), and
-* the converged reference: the smallest dt with the most sub-steps.
+* the converged reference: the same closed loop as one ODE solved by ``solve_ivp``
+  (``scripts/ivp_reference.py``, rtol 1e-8), cross-checked (``--fine-check``) by a
+  fixed-step run far below the grid (dt = 3.9 us, 4 sub-steps).
 
-It then picks the largest dt (the fewest sub-steps that pay, at that dt) at which, for
-both modes, the RMS and the max error change by less than ``--tol`` (1 %) when dt is
-halved and lie within ``--tol`` of the reference. The table and the choice are written
-as JSON (``--out``) and as the Markdown of docs/timestep.md (``--markdown``).
+It then picks the largest dt (the fewest sub-steps that pay, at that dt) at which the
+RMS and the max error change by less than ``--tol`` (1 %) when dt is halved and lie within
+``--tol`` of the reference: for both modes (``choice``) and for each alone. The table and
+the choices are written as JSON (``--out``) and as Markdown (``--markdown``; into the
+markers of docs/timestep.md).
 
-    python scripts/convergence.py --out convergence.json --markdown docs/timestep.md
+    python scripts/convergence.py --fine-check --out docs/convergence.json \
+        --markdown docs/timestep.md
 """
 
 from __future__ import annotations
@@ -27,8 +31,9 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 
-DTS = (1e-3, 5e-4, 2.5e-4, 1.25e-4, 6.25e-5)
-SUBSTEPS = (1, 2, 4)
+# the issue's five timesteps, then two finer ones: the compensated run needs them
+DTS = (1e-3, 5e-4, 2.5e-4, 1.25e-4, 6.25e-5, 3.125e-5, 1.5625e-5)
+SUBSTEPS = (1, 2, 4, 8, 16)
 MODES = (("compensation", True), ("no compensation", False))
 PHASES = ("motion", "hold", "return", "rest")
 
@@ -38,9 +43,10 @@ def run_case(dt: float, nsub: int, compensate: bool, duration: float) -> dict:
     from hydrocascade.config import load_config
     from hydrocascade.sim import Simulation
 
-    cfg = load_config(None, [f"simulation.timestep={dt!r}", f"simulation.hydraulic_substeps={nsub}",
-                             f"controller.friction_compensation={str(compensate).lower()}",
+    cfg = load_config(None, [f"controller.friction_compensation={str(compensate).lower()}",
                              f"simulation.duration={duration!r}"])
+    # set directly: the fine reference lies below the configuration's 10 us bound
+    cfg.simulation.timestep, cfg.simulation.hydraulic_substeps = dt, nsub
     w0 = time.perf_counter()
     res = Simulation(cfg).run(pipeline=False)
     wall = time.perf_counter() - w0
@@ -52,18 +58,38 @@ def run_case(dt: float, nsub: int, compensate: bool, duration: float) -> dict:
     return out
 
 
+FINE = (3.90625e-6, 4)  # dt = 1 ms / 256, h ~ 1 us: the fixed-step cross-check
+
+
+def ivp_case(compensate: bool, duration: float, rtol: float) -> dict:
+    """The closed loop as one ODE with solve_ivp (scripts/ivp_reference.py)."""
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import ivp_reference
+
+    from hydrocascade.config import load_config
+
+    cfg = load_config(None, [f"controller.friction_compensation={str(compensate).lower()}",
+                             f"simulation.duration={duration!r}"])
+    r = ivp_reference.simulate(cfg, rtol=rtol)
+    return {"compensation": compensate, "method": f"solve_ivp {r['method']} rtol={rtol:g}",
+            "rms": r["rms"], "max": r["max"], "phases": r["phases"], "wall_s": r["wall_s"]}
+
+
 def _rel(a: float, b: float) -> float:
     return abs(a - b) / abs(b) if b else float("inf")
 
 
-def analyse(rows: list[dict], tol: float) -> dict:
-    """Halving changes, distance to the reference, and the choice."""
+def analyse(rows: list[dict], tol: float, refs: dict) -> dict:
+    """Halving changes, distances to the reference (``refs``: compensation -> run), choices.
+
+    ``choice``: the largest dt (at it the fewest sub-steps) that passes in both modes;
+    ``choice_by_mode``: the same for each mode alone.
+    """
     by = {(r["dt"], r["substeps"], r["compensation"]): r for r in rows}
     dts = sorted({r["dt"] for r in rows}, reverse=True)
     subs = sorted({r["substeps"] for r in rows})
-    ref_key = (min(dts), max(subs))
     for r in rows:
-        ref = by[(ref_key[0], ref_key[1], r["compensation"])]
+        ref = refs[r["compensation"]]
         half = by.get((r["dt"] / 2, r["substeps"], r["compensation"]))
         r["ref_rms_rel"] = _rel(r["rms"], ref["rms"])
         r["ref_max_rel"] = _rel(r["max"], ref["max"])
@@ -72,8 +98,8 @@ def analyse(rows: list[dict], tol: float) -> dict:
         r["half_rms_rel"] = _rel(r["rms"], half["rms"]) if half else None
         r["half_max_rel"] = _rel(r["max"], half["max"]) if half else None
 
-    def ok(dt, nsub):
-        for _m, comp in MODES:
+    def ok(dt, nsub, modes):
+        for comp in modes:
             r = by.get((dt, nsub, comp))
             if r is None or r["status"] != "ok" or r["half_rms_rel"] is None:
                 return False
@@ -82,40 +108,44 @@ def analyse(rows: list[dict], tol: float) -> dict:
                 return False
         return True
 
-    choice = None
-    for dt in dts:  # largest first; at a dt the fewest sub-steps that pass
-        for nsub in subs:
-            if ok(dt, nsub):
-                choice = {"timestep": dt, "hydraulic_substeps": nsub}
-                break
-        if choice:
-            break
-    return {"reference": {"timestep": ref_key[0], "hydraulic_substeps": ref_key[1]},
-            "tolerance": tol, "choice": choice}
+    def choose(modes):
+        for dt in dts:  # largest first; at a dt the fewest sub-steps that pass
+            for nsub in subs:
+                if ok(dt, nsub, modes):
+                    return {"timestep": dt, "hydraulic_substeps": nsub}
+        return None
+
+    return {"reference": {("compensation" if c else "no compensation"): refs[c] for c in refs},
+            "tolerance": tol, "choice": choose([c for _m, c in MODES]),
+            "choice_by_mode": {m: choose([c]) for m, c in MODES}}
 
 
 def markdown(rows: list[dict], result: dict, meta: dict) -> str:
-    ref = result["reference"]
+    refs = result["reference"]
     ch = result["choice"]
     pct = f"{100 * result['tolerance']:g} %"
+
+    def c(x):
+        return "none" if not x else (f"dt = {x['timestep']:g} s with {x['hydraulic_substeps']} "
+                                     "sub-steps")
     L = ["# Timestep: the convergence study", "",
-         "The MuJoCo timestep `simulation.timestep` (with `simulation.hydraulic_substeps`, the",
-         "pressure/spool/bristle sub-steps per MuJoCo step) is chosen by a convergence study of",
-         "the paper's experiment on the default rig (24 s, joint 1 from 0.43 to 0.69 rad and",
-         "back, with and without friction compensation). The controller runs at 1 kHz, so",
-         "every timestep divides 1 ms. Regenerate this page with",
-         "", "    python scripts/convergence.py --out convergence.json --markdown docs/timestep.md",
-         "", "Criterion: the largest timestep at which, for both modes, the RMS and the maximum of",
-         f"|q1 - q_d1| over the run change by less than {pct} when dt is halved, and lie within",
-         f"{pct} of the converged values (the reference: dt = {ref['timestep']:g} s with "
-         f"{ref['hydraulic_substeps']} sub-steps); at that dt the fewest sub-steps that pass.",
-         "", "## Result", ""]
-    if ch:
-        L += [f"**Chosen: `simulation.timestep = {ch['timestep']:g}` s, "
-              f"`simulation.hydraulic_substeps = {ch['hydraulic_substeps']}`** "
-              "(the default in `hydrocascade/config.py`).", ""]
-    else:
-        L += ["No timestep of the study met the criterion.", ""]
+         "Regenerate with", "",
+         "    python scripts/convergence.py --fine-check --out docs/convergence.json \\",
+         "        --markdown docs/timestep.md",
+         "", f"Criterion: the RMS and the maximum of |q1 - q_d1| over the run change by less than "
+         f"{pct} when dt is halved and lie within {pct} of the converged values.", "",
+         "## Choices (computed)", "",
+         f"* both modes: **{c(ch)}**",
+         *[f"* {m} alone: {c(v)}" for m, v in result["choice_by_mode"].items()], "",
+         "## References", "",
+         "| mode | reference | RMS (rad) | max (rad) | wall (s) |", "|---|---|---:|---:|---:|"]
+    for mode, r in refs.items():
+        L.append(f"| {mode} | {r['method']} | {r['rms']:.6e} | {r['max']:.6e} | "
+                 f"{r['wall_s']:.1f} |")
+    for mode, r in result.get("cross_check", {}).items():
+        L.append(f"| {mode} | {r['method']} | {r['rms']:.6e} | {r['max']:.6e} | "
+                 f"{r['wall_s']:.1f} |")
+    L.append("")
     L += ["## Table", "",
           "RMS and max of |q1 - q_d1| (rad) over the run; `d half`: relative change when dt is "
           "halved (same sub-steps); `d ref`: relative distance to the reference; wall: seconds "
@@ -156,6 +186,27 @@ def markdown(rows: list[dict], result: dict, meta: dict) -> str:
     return "\n".join(L)
 
 
+BEGIN, END = "<!-- convergence:begin -->", "<!-- convergence:end -->"
+
+
+def write_markdown(path: str, text: str) -> None:
+    """Write the report; into an existing page only between its BEGIN and END markers."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            page = f.read()
+    except FileNotFoundError:
+        page = ""
+    if BEGIN in page and END in page:
+        head, rest = page.split(BEGIN, 1)
+        _old, tail = rest.split(END, 1)
+        body = text[text.index("## Choices"):] if "## Choices" in text else text
+        page = f"{head}{BEGIN}\n{body.strip()}\n{END}{tail}"
+    else:
+        page = text
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(page)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default="convergence.json", help="JSON results")
@@ -165,13 +216,43 @@ def main(argv=None) -> int:
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     p.add_argument("--dts", type=float, nargs="*", default=list(DTS))
     p.add_argument("--substeps", type=int, nargs="*", default=list(SUBSTEPS))
+    p.add_argument("--ivp-rtol", type=float, default=1e-8, help="the reference's tolerance")
+    p.add_argument("--fine-check", action="store_true",
+                   help=f"cross-check the reference with a fixed-step run at dt = {FINE[0]:g} s, "
+                        f"{FINE[1]} sub-steps (about 30 s a mode)")
+    p.add_argument("--rows-from", help="reuse the runs of an earlier JSON (new references only)")
+    p.add_argument("--report-only", action="store_true",
+                   help="rewrite --markdown from the JSON in --out (no runs)")
     a = p.parse_args(argv)
+    if a.report_only:
+        with open(a.out, encoding="utf-8") as f:
+            d = json.load(f)
+        write_markdown(a.markdown, markdown(d["rows"], d, d["meta"]))
+        return 0
     cases = [(dt, n, comp, a.duration) for dt in a.dts for n in a.substeps for _m, comp in MODES]
     import multiprocessing as mp
 
-    with ProcessPoolExecutor(a.jobs, mp_context=mp.get_context("spawn")) as ex:
-        rows = list(ex.map(run_case, *zip(*cases, strict=True)))
-    result = analyse(rows, a.tol)
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(a.jobs, mp_context=ctx) as ex:
+        ivps = {comp: ex.submit(ivp_case, comp, a.duration, a.ivp_rtol) for _m, comp in MODES}
+        fine = {comp: ex.submit(run_case, FINE[0], FINE[1], comp, a.duration)
+                for _m, comp in MODES} if a.fine_check else {}
+        if a.rows_from:
+            with open(a.rows_from, encoding="utf-8") as f:
+                rows = [r for r in json.load(f)["rows"] if r["dt"] in a.dts and
+                        r["substeps"] in a.substeps]
+        else:
+            rows = list(ex.map(run_case, *zip(*cases, strict=True)))
+        refs = {comp: f.result() for comp, f in ivps.items()}
+        checks = {comp: f.result() for comp, f in fine.items()}
+    result = analyse(rows, a.tol, refs)
+    result["cross_check"] = {}
+    for comp, r in checks.items():
+        mode = "compensation" if comp else "no compensation"
+        r["method"] = f"fixed step dt = {r['dt']:g} s, {r['substeps']} sub-steps"
+        r["rms_rel_to_reference"] = _rel(r["rms"], refs[comp]["rms"])
+        r["max_rel_to_reference"] = _rel(r["max"], refs[comp]["max"])
+        result["cross_check"][mode] = r
     import mujoco
 
     import hydrocascade
@@ -182,14 +263,13 @@ def main(argv=None) -> int:
     with open(a.out, "w", encoding="utf-8") as f:
         json.dump({"rows": rows, **result, "meta": meta}, f, indent=2)
     if a.markdown:
-        with open(a.markdown, "w", encoding="utf-8") as f:
-            f.write(markdown(rows, result, meta))
+        write_markdown(a.markdown, markdown(rows, result, meta))
     for r in sorted(rows, key=lambda r: (not r["compensation"], -r["dt"], r["substeps"])):
         hr = "-" if r["half_rms_rel"] is None else f"{100 * r['half_rms_rel']:.3f}%"
         print(f"{'comp' if r['compensation'] else 'nocomp'} dt={r['dt']:<9g} sub={r['substeps']} "
               f"rms={r['rms']:.6e} max={r['max']:.6e} dhalf={hr} "
               f"dref={100 * r['ref_rms_rel']:.3f}% {r['status']} {r['wall_s']:.2f}s")
-    print("choice:", result["choice"])
+    print("choice:", result["choice"], "by mode:", result["choice_by_mode"])
     return 0
 
 

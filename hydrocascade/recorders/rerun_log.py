@@ -162,17 +162,19 @@ class RerunRecorder:
 
     ``geometry_rate_hz``: rate of the 3D data (body transforms, cylinders);
     ``None`` logs it at every sample. The series are always at the full rate.
-    ``batch_seconds``: blocks are copied and sent together once this much
-    simulated time is pending (and on close): one chunk per entity per batch.
-    Measured at 1 kHz: 0.05 s batches cost about 0.1-0.2 s of wall time and
-    2.5 MB of file per simulated second, 1 s batches about 0.01 s and 1.2 MB
-    (each chunk carries an Arrow schema, each row a 16-byte row id). A process
+    ``batch_seconds``: blocks are copied (one copy per field) and sent together
+    once this much simulated time is pending (and on close): one chunk per entity
+    per batch. The cost is mostly per chunk sent: measured on the rig at 1 kHz,
+    per simulated 24 s, 1 s batches take 0.11-0.14 s of the calling thread and
+    5 s batches 0.04-0.06 s (file 14.6 and 14.0 MB; each chunk carries an Arrow
+    schema, each row a 16-byte row id; rerun encodes and writes the file on its
+    own threads). A batch holds about 0.5 MB per simulated second. A process
     killed hard loses the batch in progress (the MCAP log is the one that
     bounds the loss to 0.1 s).
     """
 
     def __init__(self, path: str | Path, geometry_rate_hz: float | None = 50.0,
-                 batch_seconds: float = 1.0) -> None:
+                 batch_seconds: float = 5.0) -> None:
         self.path = Path(path)
         self.geometry_rate_hz = geometry_rate_hz
         self.batch_seconds = batch_seconds
