@@ -7,7 +7,8 @@ Every MuJoCo step the loop reads y and dy/dt of each cylinder and calls
    with constant beta, dp/dt = -beta (dV/dt) / V integrates to
    p <- p - beta ln(V(y_now) / V(y_before)) on the stroke MuJoCo actually moved,
 2. the spool u_s toward the held command u (first-order lag, exact),
-3. the opening x = dead_zone(u_s) (the overlap belongs to the spool),
+3. the opening x = dead_zone(u_s) (the overlap belongs to the spool), averaged
+   exactly over the step for the flows (``hydraulics.mean_opening``),
 4. the valve flows into the chambers (linearly implicit Euler, the cavitation
    floor) and the leakage across the piston (exact, conservative),
 5. the bristle state z of LuGre-Dupont friction (exact exponential),
@@ -139,10 +140,13 @@ def plant_step(y, ydot, u, dt, nsub, p_a, p_b, u_s, z, y_prev, cyl, fric, pdep, 
         v_a = cyl[i, V_A0] + cyl[i, A_A] * yi
         v_b = cyl[i, V_B0] + cyl[i, A_B] * (stroke - yi)
         for _ in range(nsub):
+            # the opening averaged over the sub-step, exact for the lagging spool
+            x_mean = hy.mean_opening(us, u[i], h, cyl[i, TAU], cyl[i, U_LO], cyl[i, U_HI],
+                                     cyl[i, U_MAX])
             us = hy.spool_step(us, u[i], h, cyl[i, TAU])
             x = hy.dead_zone(us, cyl[i, U_LO], cyl[i, U_HI], cyl[i, U_MAX])
             # 2. valve flows (the motion term is in step 1: ydot = 0 here) ...
-            pa, pb = hy.pressure_step(yi, 0.0, pa, pb, x, h, cyl[i, A_A], cyl[i, A_B],
+            pa, pb = hy.pressure_step(yi, 0.0, pa, pb, x_mean, h, cyl[i, A_A], cyl[i, A_B],
                                       stroke, cyl[i, V_A0], cyl[i, V_B0], cyl[i, BETA],
                                       0.0, cyl[i, P_S], cyl[i, P_R], cyl[i, K_A],
                                       cyl[i, K_B], cyl[i, DP_E], cyl[i, P_MIN])

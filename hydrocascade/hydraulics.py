@@ -212,6 +212,65 @@ def spool_step(u_s, u, dt, tau):
 
 
 @jit
+def _lag_integral(u_s0, u, tau, c, t0, t1):
+    """Integral over [t0, t1] of (u_s(t) - c) dt for u_s(t) = u + (u_s0 - u) exp(-t / tau)."""
+    return (u - c) * (t1 - t0) + (u_s0 - u) * tau * (math.exp(-t0 / tau) - math.exp(-t1 / tau))
+
+
+@jit
+def _crossing(u_s0, u, tau, c, dt):
+    """Time in (0, dt) at which the lagging spool passes the level c, or -1 if it does not."""
+    a = u_s0 - u
+    if a == 0.0:
+        return -1.0
+    r = (c - u) / a
+    if r <= 0.0 or r >= 1.0:
+        return -1.0
+    t = -tau * math.log(r)
+    return t if t < dt else -1.0
+
+
+@jit
+def mean_opening(u_s0, u, dt, tau, u_lo, u_hi, u_max):
+    """Mean of the opening x = dead_zone(u_s(t)) over a step dt, the spool lagging toward u.
+
+    u_s(t) = u + (u_s0 - u) exp(-t / tau) is monotone, and the dead zone is piecewise
+    linear in u_s, so the mean is exact: split the step where u_s crosses u_lo and u_hi
+    and integrate each piece in closed form. Using this instead of the opening at the end
+    of the step matters where the spool sits at an edge of the overlap (where the
+    dead-zone inverse puts it while the piston sticks): the end-of-step opening over- or
+    under-states the flow of a whole step there. tau <= 0 or dt <= 0: the opening of u.
+    """
+    if tau <= 0.0:
+        return dead_zone(u, u_lo, u_hi, u_max)
+    if dt <= 0.0:
+        return dead_zone(u_s0, u_lo, u_hi, u_max)
+    t_a = _crossing(u_s0, u, tau, u_lo, dt)
+    t_b = _crossing(u_s0, u, tau, u_hi, dt)
+    if t_a > t_b:
+        t_a, t_b = t_b, t_a
+    total = 0.0
+    t0 = 0.0
+    for k in range(3):
+        t1 = dt
+        if k == 0 and t_a > 0.0:
+            t1 = t_a
+        elif k <= 1 and t_b > t0:
+            t1 = t_b
+        if t1 > t0:
+            mid = u + (u_s0 - u) * math.exp(-0.5 * (t0 + t1) / tau)
+            if mid > u_hi:
+                total += _lag_integral(u_s0, u, tau, u_hi, t0, t1) / (u_max - u_hi)
+            elif mid < u_lo:
+                total += _lag_integral(u_s0, u, tau, u_lo, t0, t1) / (u_max + u_lo)
+        t0 = t1
+        if t0 >= dt:
+            break
+    x = total / dt
+    return min(max(x, -1.0), 1.0)
+
+
+@jit
 def valve_flows(x, p_a, p_b, p_s, p_r, k_a, k_b, dp_e):
     """Valve flows (Q_a, Q_b) in m^3/s for the opening x in [-1, 1].
 

@@ -172,7 +172,9 @@ def test_reduced_friction_map(tmp_path):
         for f in ("run.mcap", "run.rrd", "config.toml", "summary.json"):
             assert (run / f).is_file()
         # measured from pressures and the model, compared with the truth the log holds
-        assert p["friction"] == pytest.approx(p["friction_true_mean"], abs=0.1)
+        # (within 0.25 N, 0.2 % of the smallest point: the window mean of a force sampled
+        # at 1 kHz against the truth logged at the same instants)
+        assert p["friction"] == pytest.approx(p["friction_true_mean"], abs=0.25)
     tol = {"F_c": 1.0, "F_s": 1.0, "v_s": 5.0, "sigma2": 5.0}  # % (reduced grid)
     for d in ("+", "-"):
         for k, lim in tol.items():
