@@ -113,6 +113,10 @@ class Simulation:
         self.arm: ArmModel = build_model(cfg)
         arm = self.arm
         self.m = arm.model
+        if not contacts_possible(self.m):
+            # MuJoCo's collision pass would find nothing: skip it (about 15 % of a step,
+            # the same numbers)
+            self.m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
         self.d = mujoco.MjData(self.m)
         self.n_j, self.n_c = arm.n_joints, arm.n_cylinders
         hold = () if cfg.arm.elbow_locked else (cfg.arm.elbow_angle,)
@@ -369,6 +373,17 @@ class Simulation:
         return RunResult(status=status, reason=reason, metrics=metrics.result(), events=events,
                          t_end=float(t), wall_time=time.perf_counter() - wall0, history=hist,
                          joint_names=arm.joint_names, cylinder_names=arm.cylinder_names)
+
+
+def contacts_possible(m: mujoco.MjModel) -> bool:
+    """Whether any two geoms of the model can collide (contype/conaffinity, explicit pairs)."""
+    if m.npair > 0 or m.nflex > 0:
+        return True
+    if m.ngeom == 0:
+        return False
+    ct = np.asarray(m.geom_contype, dtype=np.int64)
+    ca = np.asarray(m.geom_conaffinity, dtype=np.int64)
+    return bool(np.any((ct[:, None] & ca[None, :]) != 0))
 
 
 def pipeline_default(recording: bool = True) -> bool:

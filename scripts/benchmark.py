@@ -45,6 +45,10 @@ from hydrocascade.controller import cascade_update
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
+# the loop's steps compared with solve_ivp: the old default, the compensated choice of the
+# convergence study, today's default (the no-compensation choice), 125 us with 4 sub-steps,
+# the fine plateau and the fine reference (docs/timestep.md)
+STEPS = [(5e-4, 1), (5e-4, 16), (1.25e-4, 1), (1.25e-4, 4), (3.125e-5, 8), (3.90625e-6, 4)]
 
 
 # compiled micro-loops for the per-part costs (no Python between iterations); not cached on
@@ -202,15 +206,17 @@ def parts(cfg, repeats: int) -> dict:
     n = 20000
     dt = sim.dt
     out = {}
-    # MuJoCo: mj_step1 + mj_step2 of the plant at the run's final state, force held
+    # MuJoCo: mj_step1 + mj_step2 of the plant from its initial state, the holding force
+    # applied (as in case (a))
+    import mujoco
+    start = Simulation(cfg)
     best = []
     for _ in range(repeats):
-        import mujoco
-        d = mujoco.MjData(sim.m)
-        d.qpos[:], d.qvel[:], d.ctrl[:] = sim.d.qpos, 0.0, sim.d.ctrl
-        _mj_loop(FNS, sim.m._address, d._address, 10)
+        d = mujoco.MjData(start.m)
+        d.qpos[:], d.ctrl[:] = start.d.qpos, start.d.ctrl
+        _mj_loop(FNS, start.m._address, d._address, 10)
         w0 = time.perf_counter()
-        _mj_loop(FNS, sim.m._address, d._address, n)
+        _mj_loop(FNS, start.m._address, d._address, n)
         best.append((time.perf_counter() - w0) / n)
     out["mujoco_us_per_step"] = 1e6 * _median(best)
     act = sim.actuators
@@ -266,31 +272,50 @@ def parts(cfg, repeats: int) -> dict:
 
 # ------------------------------------------------------------ in fresh processes
 _CASE = textwrap.dedent("""
-    import json, resource, sys, time, tempfile, shutil, os
+    import json, resource, sys, time, tempfile, shutil, os, threading
     from pathlib import Path
     from hydrocascade.config import load_config
     case, overrides = sys.argv[1], json.loads(sys.argv[2])
     cfg = load_config(None, overrides)
+
+    def rss_mb():
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    # warm: imports, the numba cache, MuJoCo (what every run of the process has anyway)
+    from hydrocascade.runner import run_to_directory
+    from hydrocascade.sim import Simulation
+    import mujoco
+    Simulation(load_config(None, overrides + ["simulation.duration=0.01"])).run()
+    base = rss_mb()
+    peak = [base]
+    done = threading.Event()
+
+    def sample():
+        while not done.wait(0.01):
+            peak[0] = max(peak[0], rss_mb())
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
     t0 = time.perf_counter()
     if case == "a":
-        import mujoco
-        from hydrocascade.sim import Simulation
         sim = Simulation(cfg); d = mujoco.MjData(sim.m); d.qpos[:] = sim.d.qpos
         d.ctrl[:] = sim.d.ctrl
         for _ in range(sim.n_steps):
             mujoco.mj_step(sim.m, d)
     elif case == "b":
-        from hydrocascade.sim import Simulation
         Simulation(cfg).run()
     else:
-        from hydrocascade.runner import run_to_directory
         out = Path(tempfile.mkdtemp(prefix="hc-bench-"))
         try:
             run_to_directory(cfg, out / "run", handle_signals=False)
         finally:
             shutil.rmtree(out, ignore_errors=True)
-    print(json.dumps({"maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                      "wall_s": time.perf_counter() - t0}))
+    wall = time.perf_counter() - t0
+    done.set(); th.join()
+    peak[0] = max(peak[0], rss_mb())
+    print(json.dumps({"rss_before_mb": base, "rss_peak_mb": peak[0],
+                      "run_peak_minus_before_mb": peak[0] - base,
+                      "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                      "wall_s": wall}))
 """)
 
 
@@ -350,7 +375,13 @@ def startup(overrides: list[str]) -> dict:
 
 
 def throughput(overrides: list[str], runs: int = 8) -> dict:
-    from hydrocascade.batch import run_many
+    """8 runs with logs on 1 and 2 worker processes: run_many as is (each worker's start-up
+    included), and on workers already started (steady state)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from hydrocascade import batch
+    from hydrocascade.config import to_toml
 
     cfgs = [_cfg(overrides) for _ in range(runs)]
     out = {"runs": runs}
@@ -358,44 +389,79 @@ def throughput(overrides: list[str], runs: int = 8) -> dict:
         tmp = Path(tempfile.mkdtemp(prefix="hc-bench-batch-"))
         try:
             w0 = time.perf_counter()
-            sums = run_many(cfgs, [tmp / f"r{i}" for i in range(runs)], jobs=jobs, logs=True)
-            out[f"jobs{jobs}_s"] = time.perf_counter() - w0
+            sums = batch.run_many(cfgs, [tmp / f"r{i}" for i in range(runs)], jobs=jobs)
+            out[f"run_many_jobs{jobs}_s"] = time.perf_counter() - w0
             assert all(s["status"] == "ok" for s in sums)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
-    out["speedup"] = out["jobs1_s"] / out["jobs2_s"]
-    out["runs_per_minute_jobs2"] = 60.0 * runs / out["jobs2_s"]
+        tmp = Path(tempfile.mkdtemp(prefix="hc-bench-batch-"))
+        try:
+            with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"),
+                                     initializer=batch._worker_init) as ex:
+                warm = to_toml(_cfg(overrides, ["simulation.duration=0.01"]))
+                list(ex.map(batch.run_one, [warm] * jobs, [None] * jobs))
+                w0 = time.perf_counter()
+                futs = [ex.submit(batch.run_one, to_toml(c), str(tmp / f"r{i}"))
+                        for i, c in enumerate(cfgs)]
+                assert all(f.result()["status"] == "ok" for f in futs)
+                out[f"warm_jobs{jobs}_s"] = time.perf_counter() - w0
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    out["speedup"] = out["warm_jobs1_s"] / out["warm_jobs2_s"]
+    out["speedup_run_many_with_startup"] = out["run_many_jobs1_s"] / out["run_many_jobs2_s"]
+    out["runs_per_minute_jobs2"] = 60.0 * runs / out["warm_jobs2_s"]
     return out
 
 
-def ivp(overrides: list[str], rtols: list[float], reference: dict | None) -> dict:
+def ivp(overrides: list[str], rtols: list[float], refs: dict | None,
+        steps: list[tuple[float, int]]) -> dict:
+    """solve_ivp and the loop at ``steps`` (dt, sub-steps), both modes, vs the references."""
     sys.path.insert(0, str(ROOT / "scripts"))
     import ivp_reference
 
+    from hydrocascade.sim import Simulation
+
     out = {"runs": []}
-    for rtol in rtols:
-        r = ivp_reference.simulate(_cfg(overrides), rtol=rtol)
-        if reference:
-            r["rms_rel_to_reference"] = abs(r["rms"] - reference["rms"]) / reference["rms"]
-            r["max_rel_to_reference"] = abs(r["max"] - reference["max"]) / reference["max"]
-        out["runs"].append(r)
-        print(f"  solve_ivp rtol={rtol:g}: {r['wall_s']:.1f} s, RMS {r['rms']:.6e}, "
-              f"max {r['max']:.6e}", flush=True)
+    for comp in (True, False):
+        extra = [f"controller.friction_compensation={str(comp).lower()}"]
+        ref = (refs or {}).get("compensation" if comp else "no compensation")
+        cases = [("solve_ivp", rtol) for rtol in rtols] + [("hydrocascade", st) for st in steps]
+        for kind, arg in cases:
+            if kind == "solve_ivp":
+                r = ivp_reference.simulate(_cfg(overrides, extra), rtol=arg)
+                row = {"solver": f"solve_ivp LSODA rtol={arg:g}", "wall_s": r["wall_s"],
+                       "rms": r["rms"], "max": r["max"]}
+            else:
+                dt, nsub = arg
+                cfg = _cfg(overrides, extra)
+                # set directly: the fine reference step is below the configuration's bound
+                cfg.simulation.timestep, cfg.simulation.hydraulic_substeps = dt, nsub
+                sim = Simulation(cfg)
+                w0 = time.perf_counter()
+                res = sim.run(pipeline=False)
+                j = res.metrics["joints"][res.joint_names[0]]
+                row = {"solver": f"hydrocascade dt={dt:g} sub={nsub}",
+                       "wall_s": time.perf_counter() - w0, "rms": j["rms_error"],
+                       "max": j["max_abs_error"]}
+            row["compensation"] = comp
+            if ref:
+                row["rms_rel_to_reference"] = abs(row["rms"] - ref["rms"]) / ref["rms"]
+                row["max_rel_to_reference"] = abs(row["max"] - ref["max"]) / ref["max"]
+            out["runs"].append(row)
+            print(f"  {'comp' if comp else 'nocomp'} {row['solver']}: {row['wall_s']:.2f} s, "
+                  f"RMS {row['rms']:.6e} ({100 * row.get('rms_rel_to_reference', 0):.2f} %), "
+                  f"max {row['max']:.6e} ({100 * row.get('max_rel_to_reference', 0):.2f} %)",
+                  flush=True)
     return out
 
 
-def load_reference(path: Path) -> dict | None:
-    """The converged reference of the convergence study (compensation), if present."""
+def load_references(path: Path) -> dict | None:
+    """The converged values of the convergence study (docs/convergence.json), per mode."""
     if not path.is_file():
         return None
     d = json.loads(path.read_text())
-    ref = d["reference"]
-    for r in d["rows"]:
-        if (r["compensation"] and r["dt"] == ref["timestep"]
-                and r["substeps"] == ref["hydraulic_substeps"]):
-            return {"rms": r["rms"], "max": r["max"], "timestep": r["dt"],
-                    "hydraulic_substeps": r["substeps"]}
-    return None
+    return {m: {"rms": r["rms"], "max": r["max"], "method": r["method"]}
+            for m, r in d["reference"].items()}
 
 
 # ------------------------------------------------------------------------------ report
@@ -419,16 +485,26 @@ def targets(res: dict) -> dict:
         s = res["startup"]["warm_paper_24s_s"]
         t["process_with_startup"] = {"measured_s": s, "target": "< 3 s", "ok": s < 3.0}
     if "memory" in res:
-        dm = res["memory"]["c_600s"]["maxrss_mb"] - res["memory"]["c"]["maxrss_mb"]
+        dm = res["memory"]["c_600s"]["rss_peak_mb"] - res["memory"]["c"]["rss_peak_mb"]
         t["memory_flat"] = {"measured_mb": dm, "target": "<= 50 MB", "ok": dm <= 50}
     if "throughput" in res:
         sp = res["throughput"]["speedup"]
         t["throughput_2_cores"] = {"measured": sp, "target": ">= 1.8", "ok": sp >= 1.8}
     if "ivp" in res and res["ivp"]["runs"]:
-        best = res["ivp"]["runs"][-1]
-        t["vs_solve_ivp"] = {"speed_ratio": best["wall_s"] / b1["wall_s"],
-                             "ivp_rtol": best["rtol"], "target": "> 1 at matched accuracy",
-                             "ok": best["wall_s"] > b1["wall_s"]}
+        # per mode: the fastest run of each solver within 1 % of the converged values
+        t["vs_solve_ivp"] = {"target": "faster than solve_ivp at matched accuracy (1 %)"}
+        for comp, mode in ((True, "compensation"), (False, "no compensation")):
+            rows = [r for r in res["ivp"]["runs"] if r["compensation"] == comp and
+                    max(r.get("rms_rel_to_reference", 1), r.get("max_rel_to_reference", 1)) < 0.01]
+            best = {}
+            for r in rows:
+                k = r["solver"].split()[0]
+                if k not in best or r["wall_s"] < best[k]["wall_s"]:
+                    best[k] = r
+            entry = {k: {"solver": v["solver"], "wall_s": v["wall_s"]} for k, v in best.items()}
+            if "solve_ivp" in best and "hydrocascade" in best:
+                entry["speed_ratio"] = best["solve_ivp"]["wall_s"] / best["hydrocascade"]["wall_s"]
+            t["vs_solve_ivp"][mode] = entry
     return t
 
 
@@ -438,7 +514,7 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--quick", action="store_true", help="(a)-(c) and the parts only")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--ivp-rtol", type=float, nargs="*", default=[1e-6, 1e-8])
+    p.add_argument("--ivp-rtol", type=float, nargs="*", default=[1e-5, 1e-6, 1e-7])
     p.add_argument("--reference", default=str(ROOT / "docs" / "convergence.json"),
                    help="convergence study JSON (its converged reference run)")
     a = p.parse_args(argv)
@@ -481,10 +557,9 @@ def main(argv=None) -> int:
         print("  start-up:", res["startup"], flush=True)
         res["throughput"] = throughput(a.overrides)
         print("  throughput:", res["throughput"], flush=True)
-        res["ivp"] = ivp(a.overrides, a.ivp_rtol, load_reference(Path(a.reference)))
-        res["ivp"]["reference"] = load_reference(Path(a.reference))
-        res["ivp"]["hydrocascade"] = {k: res["b_full_loop"]["one_thread"][k]
-                                      for k in ("wall_s", "rms_error", "max_abs_error")}
+        refs = load_references(Path(a.reference))
+        res["ivp"] = ivp(a.overrides, a.ivp_rtol, refs, STEPS)
+        res["ivp"]["reference"] = refs
     res["meta"]["loadavg_after"] = os.getloadavg()
     res["targets"] = targets(res)
     Path(a.out).write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
