@@ -308,6 +308,7 @@ class McapRecorder:
         self._last_time_ns: int | None = None
         self._chunk_span_ns = round(CHUNK_SECONDS * 1e9)
         self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+        self._out = np.empty(0, dtype=np.uint8)  # the encoded records of the last block
         # the chunk in progress: record bytes, and per row its time and record offsets
         self._pend: list[bytes] = []
         self._pend_bytes = 0
@@ -431,7 +432,10 @@ class McapRecorder:
         starts = np.zeros(len(cols), dtype=np.int64)
         np.cumsum([len(c) for c in cols[:-1]], out=starts[1:])
         src = np.frombuffer(b"".join(cols), dtype=np.uint8)
-        out = np.empty(src.shape[0] + k * plan.template_bytes, dtype=np.uint8)
+        need = src.shape[0] + k * plan.template_bytes
+        if self._out.shape[0] < need:  # one buffer for all blocks (no fresh pages per block)
+            self._out = np.empty(max(need, 2 * self._out.shape[0]), dtype=np.uint8)
+        out = self._out
         ntop = len(TOPICS)
         rec_off = np.empty((k, ntop), dtype=np.int64)
         used = _encode_rows(src, starts, plan.slot_col, plan.slot_pre, plan.pre,
