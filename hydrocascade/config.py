@@ -497,7 +497,7 @@ def _check(cfg: Config) -> None:
         raise ConfigError("controller.open_loop.step_times must be ascending")
     if cfg.controller.kind == "open_loop" and ol.profile == "file" and not ol.file:
         raise ConfigError("controller.open_loop.file: a CSV path is needed for profile 'file'")
-    for key, value in cfg.controller.model_error.items():
+    for key in cfg.controller.model_error:
         if key.split(".")[0] not in PLANT_SECTIONS:
             raise ConfigError(f"controller.model_error.{key}: only plant keys (sections "
                               f"{', '.join(PLANT_SECTIONS)}) can differ in the controller's model")

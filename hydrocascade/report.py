@@ -36,6 +36,7 @@ from .analysis import MetricsAccumulator
 from .config import Config, ConfigError, load_config_text
 from .logs import RunLog, load_run
 from .recorders.base import LogBlock
+from .runner import json_safe
 from .trajectory import make_trajectory
 
 __all__ = ["resolve_mcap", "load_log", "run_config", "run_phases", "log_blocks", "log_metrics",
@@ -281,16 +282,6 @@ def format_table(results: dict[str, dict]) -> str:
     return "\n".join(out)
 
 
-def _finite(x):
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_finite(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
 def _plots_dir(plots: str | Path) -> Path:
     d = Path(plots)
     if d.exists() and not d.is_dir():
@@ -309,7 +300,7 @@ def analyze_main(paths: Sequence[str], as_json: bool = False,
     plot_dir = _plots_dir(plots) if plots else None  # checked before anything is read
     results, runs = analyze_paths(paths)
     if as_json:
-        print(json.dumps(_finite(results), indent=2))
+        print(json.dumps(json_safe(results), indent=2))
     else:
         print(format_table(results))
     if plot_dir is not None:

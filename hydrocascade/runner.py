@@ -63,15 +63,15 @@ def summary_dict(cfg: Config, res: RunResult) -> dict:
     return {"status": res.status, "reason": res.reason, "scenario": cfg.scenario,
             "t_end": res.t_end, "wall_time": res.wall_time,
             "joint_names": list(res.joint_names), "cylinder_names": list(res.cylinder_names),
-            "metrics": _finite(res.metrics), "events": res.events}
+            "metrics": json_safe(res.metrics), "events": res.events}
 
 
-def _finite(x):
-    """JSON has no NaN/inf: write them as null."""
+def json_safe(x):
+    """A copy of nested dicts/lists with NaN and inf as None (JSON has neither)."""
     if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
+        return {k: json_safe(v) for k, v in x.items()}
     if isinstance(x, list):
-        return [_finite(v) for v in x]
+        return [json_safe(v) for v in x]
     if isinstance(x, float) and not math.isfinite(x):
         return None
     return x

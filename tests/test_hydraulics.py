@@ -525,7 +525,7 @@ def test_equilibrium_pressure_is_an_equilibrium():
 
 
 def test_mean_opening_is_the_exact_average_over_the_lagging_spool():
-    """mean_opening = (1/dt) integral of dead_zone(u_s(t)) dt, u_s(t) = u + (u_s0 - u) e^(-t/tau)."""
+    """mean_opening = (1/dt) int dead_zone(u_s(t)) dt, u_s(t) = u + (u_s0 - u) exp(-t/tau)."""
     from hydrocascade.hydraulics import mean_opening
 
     rng = np.random.default_rng(11)
@@ -535,7 +535,8 @@ def test_mean_opening_is_the_exact_average_over_the_lagging_spool():
         dt = 10 ** rng.uniform(-5, -1)
         t = (np.arange(20000) + 0.5) / 20000 * dt
         us = u + (us0 - u) * np.exp(-t / tau)
-        x = np.where(us > hi, (us - hi) / (umax - hi), np.where(us < lo, (us - lo) / (umax + lo), 0))
+        x = np.where(us > hi, (us - hi) / (umax - hi),
+                     np.where(us < lo, (us - lo) / (umax + lo), 0.0))
         assert mean_opening(us0, u, dt, tau, lo, hi, umax) == pytest.approx(np.mean(x), abs=1e-8)
     # spool parked at an edge: the opening grows from 0, so its mean is about half the
     # end-of-step opening (which a plain step would use for the whole step)
@@ -543,4 +544,5 @@ def test_mean_opening_is_the_exact_average_over_the_lagging_spool():
     assert mean_opening(1.1, 5.0, 1e-4, tau, lo, hi, umax) == pytest.approx(0.5 * end, rel=0.01)
     assert mean_opening(1.1, -0.9, 1e-3, tau, lo, hi, umax) == 0.0
     # no lag: the opening of the command
-    assert mean_opening(0.0, 5.0, 1e-3, 0.0, lo, hi, umax) == pytest.approx((5.0 - hi) / (umax - hi))
+    no_lag = mean_opening(0.0, 5.0, 1e-3, 0.0, lo, hi, umax)
+    assert no_lag == pytest.approx((5.0 - hi) / (umax - hi))

@@ -7,7 +7,6 @@ tests then check ``hydrocascade.logs.load_run`` against the same data.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import signal
@@ -19,24 +18,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import synthetic_run as synth  # tests/synthetic_run.py (pytest puts tests/ on sys.path)
 from mcap.decoder import DecoderFactory
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
-
-
-def _load_synthetic():
-    name = "hydrocascade_tests_synthetic_run"
-    if name in sys.modules:
-        return sys.modules[name]
-    here = Path(__file__).with_name("synthetic_run.py")
-    spec = importlib.util.spec_from_file_location(name, here)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-synth = _load_synthetic()
 
 # the contract (shared/spec/contract.md, "MCAP log"), written out independently of the code
 CONTRACT = {

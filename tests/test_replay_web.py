@@ -8,36 +8,20 @@ viewer's own loading screen. Set HYDROCASCADE_SCREENSHOT_DIR to keep the PNGs.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import shutil
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
+import synthetic_run as synth  # tests/synthetic_run.py (pytest puts tests/ on sys.path)
 
 from hydrocascade.replay import replay, serve_web, web_viewer_url
-
-
-def _load_synthetic():
-    name = "hydrocascade_tests_synthetic_run"
-    if name in sys.modules:
-        return sys.modules[name]
-    here = Path(__file__).with_name("synthetic_run.py")
-    spec = importlib.util.spec_from_file_location(name, here)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-synth = _load_synthetic()
 
 CHROMIUM = next((p for p in (shutil.which(n) for n in ("chromium", "chromium-browser"))
                  if p), None)

@@ -2,29 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
 import sys
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pytest
+import synthetic_run as synth  # tests/synthetic_run.py (pytest puts tests/ on sys.path)
 from rerun.chunk import RrdReader
-
-
-def _load_synthetic():
-    name = "hydrocascade_tests_synthetic_run"
-    if name in sys.modules:
-        return sys.modules[name]
-    here = Path(__file__).with_name("synthetic_run.py")
-    spec = importlib.util.spec_from_file_location(name, here)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-synth = _load_synthetic()
 
 JOINT_FIELDS = {"q", "qdot", "q_desired", "qdot_desired", "qddot_desired", "q_error",
                 "qdot_error", "s0", "measured_q", "measured_qdot"}

@@ -37,7 +37,7 @@ def test_continuous_up_to_jerk_at_every_junction(traj):
 
 
 def test_printed_coefficients_are_the_septic_rounded():
-    """Erratum E1: the printed polynomial rounds 0.26 (35 s^4 - 84 s^5 + 70 s^6 - 20 s^7), s = t/6."""
+    """Erratum E1: the printed polynomial rounds 0.26 (35 s^4 - 84 s^5 + 70 s^6 - 20 s^7)."""
     dq, T = 0.26, 6.0
     exact = np.array([35, -84, 70, -20]) * dq / T ** np.array([4, 5, 6, 7]) * 1e3
     printed = np.array([7.0, -2.8, 0.4, -0.02])

@@ -38,6 +38,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from ..config import Config, ConfigError, load_config, load_config_text, to_toml
+from ..runner import json_safe
 
 __all__ = ["run_paper_experiment", "comparison", "comparison_markdown", "VARIANTS",
            "PHASES"]
@@ -173,16 +174,6 @@ def comparison_markdown(comp: dict, runs: dict[str, dict], cfg: Config) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _finite(x):
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_finite(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
 # ----------------------------------------------------------------- the experiment
 def _run_all(cfgs: dict[str, Config], out: Path, force: bool, parallel: bool) -> dict[str, dict]:
     jobs = {name: (name, to_toml(cfg), str(out / name), force) for name, cfg in cfgs.items()}
@@ -277,7 +268,7 @@ def run_paper_experiment(out: Path | None, overrides: list[str] | None = None,
     doc["figures"] = [p.name for p in figs]
     doc["wall_time"]["total"] = time.perf_counter() - wall0
     (out / "comparison.md").write_text(md, encoding="utf-8")
-    (out / "comparison.json").write_text(json.dumps(_finite(doc), indent=2) + "\n",
+    (out / "comparison.json").write_text(json.dumps(json_safe(doc), indent=2) + "\n",
                                          encoding="utf-8")
     print()
     print(md)
