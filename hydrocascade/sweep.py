@@ -1222,6 +1222,23 @@ def run_study(study: Study, out: str | Path, *, backend: str = "local", jobs: in
     done = _prepare_out(out, study, fp, force)
     shas = {s.index: s.config_sha for s in samples}
     done = {i: r for i, r in done.items() if r.get("config_sha") == shas[i]}
+    ray_started = False
+    if backend == "ray" and len(done) < len(samples):
+        # connect (or start the local cluster) before anything is written: a wrong
+        # --address is bad input
+        ray_started = _ray_connect(jobs or os.cpu_count() or 1, address)
+    try:
+        return _run_study(study, out, samples, fp, done, backend, jobs, address, logs, force,
+                          progress, start_method)
+    finally:
+        if ray_started:
+            import ray
+
+            ray.shutdown()
+
+
+def _run_study(study, out, samples, fp, done, backend, jobs, address, logs, force, progress,
+               start_method) -> SweepResult:
     if force and out.is_dir():
         for name in ("rows.jsonl", "results.parquet", "results.csv"):
             (out / name).unlink(missing_ok=True)
@@ -1284,7 +1301,7 @@ def run_study(study: Study, out: str | Path, *, backend: str = "local", jobs: in
             if backend == "local":
                 _run_local([task(s) for s in todo], n_jobs, accept, start_method)
             else:
-                _run_ray([task(s) for s in todo], jobs or os.cpu_count() or 1, address, accept)
+                _run_ray([task(s) for s in todo], accept)
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -1354,20 +1371,30 @@ def _run_local(tasks: list[dict], jobs: int, accept, start_method: str | None) -
     ex.shutdown(wait=True)
 
 
-def _run_ray(tasks: list[dict], jobs: int, address: str | None, accept) -> None:
+def _ray_connect(jobs: int, address: str | None) -> bool:
+    """Join the cluster at ``address``, or start a local one; True if this call did."""
     import logging
 
     import ray
 
-    started = False
-    if not ray.is_initialized():
-        kw = {"include_dashboard": False, "log_to_driver": False,
-              "logging_level": logging.WARNING}
+    if ray.is_initialized():
+        return False
+    kw = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.WARNING}
+    try:
         if address:
             ray.init(address=address, **kw)
-        else:
-            ray.init(num_cpus=jobs, **kw)
-        started = True
+        else:  # a new local cluster, never one that ``ray start`` left on this machine
+            ray.init(address="local", num_cpus=jobs, _node_ip_address="127.0.0.1", **kw)
+    except Exception as e:  # noqa: BLE001 - ray raises ConnectionError, RuntimeError, ...
+        where = f"--address {address}" if address else "--backend ray"
+        raise ConfigError(f"{where}: cannot connect to a Ray cluster ({type(e).__name__}: "
+                          f"{e})") from None
+    return True
+
+
+def _run_ray(tasks: list[dict], accept) -> None:
+    import ray
+
     remote = ray.remote(num_cpus=1, max_retries=0)(run_sample)
     refs = []
     try:
@@ -1383,9 +1410,6 @@ def _run_ray(tasks: list[dict], jobs: int, address: str | None, accept) -> None:
             except Exception:  # noqa: BLE001
                 pass
         raise
-    finally:
-        if started:
-            ray.shutdown()
 
 
 # -------------------------------------------------------------------------- the command

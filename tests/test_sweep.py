@@ -312,7 +312,8 @@ def _ray():
 def test_ray_equals_local(local_run, tmp_path):
     r = _ray()
     _, out_local, _ = local_run
-    r.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    r.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
+           _node_ip_address="127.0.0.1")
     try:
         out = tmp_path / "ray"
         res = run_study(load_study_text(SPEC), out, backend="ray", jobs=2, progress=False)
