@@ -16,6 +16,12 @@ One physics step of length dt (``simulation.timestep``):
 No MuJoCo callback is installed (``mj_step1``/``mj_step2`` split, see
 shared/notes/platform.md), so runs can go side by side in one process. A run is a
 pure function of its configuration: ``Simulation(cfg).run()``.
+
+The steps run in one compiled kernel, :func:`hydrocascade._loop.run_steps` (MuJoCo's C
+functions called directly, the plant, the paper's controller and the log rows compiled
+in), which returns to Python once per log block (about 0.1 s simulated) for the envelope
+checks, metrics and recorders, and at each controller sample for any other controller or
+sensor model. The clock is t = k dt, k the step index (docs/performance.md).
 """
 
 from __future__ import annotations

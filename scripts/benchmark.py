@@ -247,8 +247,8 @@ def parts(cfg, repeats: int) -> dict:
             tmp = Path(tempfile.mkdtemp(prefix="hc-bench-"))
             try:
                 r = cls(tmp / f"run.{name}")
+                r.open(info)  # once per run, not per simulated second
                 w0 = time.perf_counter()
-                r.open(info)
                 for b in keep.blocks:
                     r.write(b)
                 r.close("ok")
@@ -466,13 +466,12 @@ def load_references(path: Path) -> dict | None:
 
 # ------------------------------------------------------------------------------ report
 def targets(res: dict) -> dict:
-    a, bt, c = res["a_bare_mujoco"], res["b_full_loop"], res["c_logged"]
-    b1 = bt["one_thread"]
+    c = res["c_logged"]
+    rt = res["ratios"]
     t = {
-        "full_loop_vs_bare_mujoco": {"measured": b1["us_per_step"] / a["us_per_step"],
-                                     "target": "<= 2.0"},
-        "logging_overhead": {"measured": c["one_thread"]["wall_s"] / b1["wall_s"] - 1.0,
-                             "measured_pipelined": c["pipelined"]["wall_s"] / b1["wall_s"] - 1.0,
+        "full_loop_vs_bare_mujoco": {"measured": rt["b_over_a"], "target": "<= 2.0"},
+        "logging_overhead": {"measured": rt["c_over_b"] - 1.0,
+                             "measured_pipelined": rt["c_pipelined_over_b"] - 1.0,
                              "target": "<= 0.50"},
         "real_time_factor_with_logs": {"measured": c["one_thread"]["real_time_factor"],
                                        "measured_pipelined": c["pipelined"]["real_time_factor"],
@@ -537,17 +536,41 @@ def main(argv=None) -> int:
     # warm the caches (numba, imports) before timing
     from hydrocascade.sim import Simulation
     Simulation(_cfg(a.overrides, ["simulation.duration=0.05"])).run()
-    res["a_bare_mujoco"] = bare_mujoco(cfg, a.repeats)
-    print(f"  (a) bare MuJoCo {res['a_bare_mujoco']['us_per_step']:.2f} us/step", flush=True)
-    res["b_full_loop"] = {"one_thread": full_loop(cfg, a.repeats, False),
-                          "pipelined": full_loop(cfg, a.repeats, True)}
-    print(f"  (b) full loop {res['b_full_loop']['one_thread']['us_per_step']:.2f} us/step "
-          f"(pipelined {res['b_full_loop']['pipelined']['us_per_step']:.2f})", flush=True)
-    res["c_logged"] = {"one_thread": logged_loop(cfg, a.repeats, False),
-                       "pipelined": logged_loop(cfg, a.repeats, True)}
-    print(f"  (c) with logs {res['c_logged']['one_thread']['us_per_step']:.2f} us/step "
-          f"(pipelined {res['c_logged']['pipelined']['us_per_step']:.2f})", flush=True)
-    res["parts"] = parts(_cfg(a.overrides, ["simulation.duration=1.0"]), a.repeats)
+    # the repeats interleave the cases, so that a change of the machine's load (other
+    # users) falls on all of them; the ratios are the medians of the per-repeat ratios
+    runs = {"a": [], "b1": [], "b2": [], "c1": [], "c2": []}
+    for i in range(a.repeats):
+        runs["a"].append(bare_mujoco(cfg, 1))
+        runs["b1"].append(full_loop(cfg, 1, False))
+        runs["b2"].append(full_loop(cfg, 1, True))
+        runs["c1"].append(logged_loop(cfg, 1, False))
+        runs["c2"].append(logged_loop(cfg, 1, True))
+        print(f"  repeat {i + 1}: (a) {runs['a'][-1]['us_per_step']:.2f}  (b) "
+              f"{runs['b1'][-1]['us_per_step']:.2f} / {runs['b2'][-1]['us_per_step']:.2f}  (c) "
+              f"{runs['c1'][-1]['us_per_step']:.2f} / {runs['c2'][-1]['us_per_step']:.2f} "
+              "us/step (one thread / pipelined)", flush=True)
+
+    def merged(rs):
+        out = {}
+        for k, v in rs[0].items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                out[k] = _median([r[k] for r in rs])
+            else:
+                out[k] = v
+        out["all_wall_s"] = [r["wall_s"] for r in rs]
+        return out
+    res["a_bare_mujoco"] = merged(runs["a"])
+    res["b_full_loop"] = {"one_thread": merged(runs["b1"]), "pipelined": merged(runs["b2"])}
+    res["c_logged"] = {"one_thread": merged(runs["c1"]), "pipelined": merged(runs["c2"])}
+    res["ratios"] = {
+        "b_over_a": _median([b["wall_s"] / x["wall_s"] for b, x in zip(runs["b1"], runs["a"],
+                                                                       strict=True)]),
+        "c_over_b": _median([c["wall_s"] / b["wall_s"] for c, b in zip(runs["c1"], runs["b1"],
+                                                                       strict=True)]),
+        "c_pipelined_over_b": _median([c["wall_s"] / b["wall_s"]
+                                       for c, b in zip(runs["c2"], runs["b1"], strict=True)]),
+    }
+    res["parts"] = parts(_cfg(a.overrides, ["simulation.duration=6.0"]), a.repeats)
     print("  parts:", {k: round(v, 3) for k, v in res["parts"].items()}, flush=True)
     if not a.quick:
         res["memory"] = {k: in_process(k, a.overrides) for k in ("a", "b", "c")}
@@ -574,13 +597,16 @@ def print_table(res: dict) -> None:
     print(f"| (a) bare MuJoCo (Python loop) | {a['us_per_step']:.2f} | {a['wall_s']:.3f} | 1 |")
     print(f"| (a') bare MuJoCo (compiled loop) | {a['compiled_us_per_step']:.2f} | "
           f"{a['compiled_wall_s']:.3f} | |")
+    rt = res["ratios"]
     for k in ("one_thread", "pipelined"):
         print(f"| (b) full loop, {k} | {b[k]['us_per_step']:.2f} | {b[k]['wall_s']:.3f} | "
-              f"(b)/(a) = {b[k]['us_per_step'] / a['us_per_step']:.2f} |")
+              f"{b[k]['us_per_step'] / a['us_per_step']:.2f} x (a) |")
     for k in ("one_thread", "pipelined"):
         print(f"| (c) with MCAP + rerun, {k} | {c[k]['us_per_step']:.2f} | {c[k]['wall_s']:.3f} | "
-              f"(c)/(b) = {c[k]['wall_s'] / b['one_thread']['wall_s']:.2f}, "
+              f"{c[k]['wall_s'] / b['one_thread']['wall_s']:.2f} x (b); "
               f"{c[k]['real_time_factor']:.1f}x real time (whole run) |")
+    print(f"\nmedian per-repeat ratios: (b)/(a) = {rt['b_over_a']:.2f}, (c)/(b) = "
+          f"{rt['c_over_b']:.2f}, (c pipelined)/(b) = {rt['c_pipelined_over_b']:.2f}")
     print("\ntargets:")
     for k, v in res["targets"].items():
         print(f"  {k}: {v}")
