@@ -393,16 +393,16 @@ def contacts_possible(m: mujoco.MjModel) -> bool:
 
 
 def pipeline_default(recording: bool = True) -> bool:
-    """Whether :meth:`Simulation.run` pipelines by default: ``HYDROCASCADE_PIPELINE`` = 0 or 1
-    if set (batch workers set 0), else when there are logs to write and more than one core.
+    """Whether :meth:`Simulation.run` pipelines by default: on with
+    ``HYDROCASCADE_PIPELINE=1`` (and more than one core), otherwise off.
 
-    Without logs there is little to hide (metrics and checks, about 0.3 ms a block) and the
-    hand-over between the threads costs about as much (docs/performance.md).
+    Measured on the shared 2-core machine it gains up to 15 % with logs when the second
+    core is free and loses as much when it is not (docs/performance.md), so one thread,
+    which is predictable, is the default.
     """
     env = os.environ.get("HYDROCASCADE_PIPELINE", "").strip()
-    if env in ("0", "1"):
-        return env == "1"
-    return recording and (os.cpu_count() or 1) > 1
+    del recording  # the same rule with and without logs, for now
+    return env == "1" and (os.cpu_count() or 1) > 1
 
 
 def _warning_count(d) -> int:

@@ -395,6 +395,9 @@ def throughput(overrides: list[str], runs: int = 8) -> dict:
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         tmp = Path(tempfile.mkdtemp(prefix="hc-bench-batch-"))
+        import resource
+        cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu0 = cpu0.ru_utime + cpu0.ru_stime
         try:
             with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"),
                                      initializer=batch._worker_init) as ex:
@@ -405,6 +408,10 @@ def throughput(overrides: list[str], runs: int = 8) -> dict:
                         for i, c in enumerate(cfgs)]
                 assert all(f.result()["status"] == "ok" for f in futs)
                 out[f"warm_jobs{jobs}_s"] = time.perf_counter() - w0
+            cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            # CPU of the workers (start-up and warm-up included): the work does not grow
+            # with the number of workers, so what limits the speed-up is the free cores
+            out[f"workers_cpu_jobs{jobs}_s"] = cpu1.ru_utime + cpu1.ru_stime - cpu0
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     out["speedup"] = out["warm_jobs1_s"] / out["warm_jobs2_s"]
@@ -612,5 +619,108 @@ def print_table(res: dict) -> None:
         print(f"  {k}: {v}")
 
 
+def _replace(page: str, name: str, body: str) -> str:
+    b, e = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+    if b not in page or e not in page:
+        return page
+    head, rest = page.split(b, 1)
+    return f"{head}{b}\n{body.strip()}\n{e}{rest.split(e, 1)[1]}"
+
+
+def write_doc(res: dict, path: Path) -> None:
+    """Fill the tables of docs/performance.md (between its markers) from a result."""
+    a, b, c, m = res["a_bare_mujoco"], res["b_full_loop"], res["c_logged"], res["meta"]
+    rt = res["ratios"]
+    n = int(a["steps"])
+    fig = [f"Measured {m['when']}, {m['machine']}, load average {m['loadavg_before'][0]:.2f} "
+           f"before and {m['loadavg_after'][0]:.2f} after; {m['repeats']} interleaved repeats, "
+           f"dt = {m['timestep']:g} s, {m['hydraulic_substeps']} sub-step(s), {n} steps.", "",
+           "| case | us/step | 24 s run (s) | ratio |", "|---|---:|---:|---:|",
+           f"| (a) bare MuJoCo, Python loop | {a['us_per_step']:.2f} | {a['wall_s']:.3f} | 1 |",
+           f"| (a') bare MuJoCo, compiled loop | {a['compiled_us_per_step']:.2f} | "
+           f"{a['compiled_wall_s']:.3f} | |",
+           f"| (b) full loop, one thread | {b['one_thread']['us_per_step']:.2f} | "
+           f"{b['one_thread']['wall_s']:.3f} | (b)/(a) = {rt['b_over_a']:.2f} |",
+           f"| (b) full loop, pipelined | {b['pipelined']['us_per_step']:.2f} | "
+           f"{b['pipelined']['wall_s']:.3f} | |",
+           f"| (c) with MCAP + rerun, one thread | {c['one_thread']['us_per_step']:.2f} | "
+           f"{c['one_thread']['wall_s']:.3f} | (c)/(b) = {rt['c_over_b']:.2f} |",
+           f"| (c) with MCAP + rerun, pipelined | {c['pipelined']['us_per_step']:.2f} | "
+           f"{c['pipelined']['wall_s']:.3f} | (c)/(b) = {rt['c_pipelined_over_b']:.2f} |", "",
+           "Files of a 24 s run: run.mcap {:.1f} MB, run.rrd {:.1f} MB.".format(
+               *(c["one_thread"]["file_bytes"].get(f, 0) / 1e6 for f in ("run.mcap", "run.rrd")))]
+    t = res["targets"]
+    tg = ["| target | measured | met |", "|---|---|---|"]
+
+    def yes(ok):
+        return "yes" if ok else "**no**"
+    tg.append(f"| full loop within 2x bare MuJoCo per step | {rt['b_over_a']:.2f}x | "
+              f"{yes(t['full_loop_vs_bare_mujoco']['ok'])} |")
+    tg.append(f"| logging adds at most 50 % | {100 * (rt['c_over_b'] - 1):.0f} % one thread, "
+              f"{100 * (rt['c_pipelined_over_b'] - 1):.0f} % pipelined | "
+              f"{yes(t['logging_overhead']['ok'])} |")
+    tg.append(f"| 24 s with both logs at >= 30x real time | "
+              f"{c['one_thread']['real_time_factor']:.1f}x one thread, "
+              f"{c['pipelined']['real_time_factor']:.1f}x pipelined (whole run_to_directory) | "
+              f"{yes(t['real_time_factor_with_logs']['ok'])} |")
+    if "startup" in res:
+        st = res["startup"]
+        tg.append(f"| the process, start-up included, under 3 s | {st['warm_paper_24s_s']:.2f} s "
+                  f"warm cache ({st['warm_start_only_s']:.2f} s of it before the run), "
+                  f"{st['cold_paper_24s_s']:.1f} s cold | {yes(t['process_with_startup']['ok'])} "
+                  "(warm) |")
+    if "memory" in res:
+        mm = res["memory"]
+        tg.append(f"| memory flat: 600 s within 50 MB of 24 s | peak RSS "
+                  f"{mm['c']['rss_peak_mb']:.0f} MB (24 s) and "
+                  f"{mm['c_600s']['rss_peak_mb']:.0f} MB (600 s): "
+                  f"+{t['memory_flat']['measured_mb']:.1f} MB | {yes(t['memory_flat']['ok'])} |")
+    if "throughput" in res:
+        th = res["throughput"]
+        tg.append(f"| >= 1.8x throughput on 2 cores, 8 runs | {th['speedup']:.2f}x on started "
+                  f"workers ({th['warm_jobs1_s']:.1f} s -> {th['warm_jobs2_s']:.1f} s), "
+                  f"{th['speedup_run_many_with_startup']:.2f}x with each worker's start-up "
+                  f"({th['run_many_jobs1_s']:.1f} s -> {th['run_many_jobs2_s']:.1f} s) | "
+                  f"{yes(t['throughput_2_cores']['ok'])} |")
+    if "vs_solve_ivp" in t:
+        parts_ = []
+        for mode in ("compensation", "no compensation"):
+            e = t["vs_solve_ivp"].get(mode, {})
+            if "speed_ratio" in e:
+                h, v = e["hydrocascade"], e["solve_ivp"]
+                parts_.append(f"{mode}: {e['speed_ratio']:.1f}x ({h['solver']}, "
+                              f"{h['wall_s']:.2f} s, vs {v['solver']}, {v['wall_s']:.2f} s)")
+        ok = all(t["vs_solve_ivp"].get(x, {}).get("speed_ratio", 0) > 1
+                 for x in ("compensation", "no compensation"))
+        tg.append(f"| faster than solve_ivp at matched accuracy (1 %) | {'; '.join(parts_)} | "
+                  f"{yes(ok)} |")
+    pr = res["parts"]
+    bt = b["one_thread"]["us_per_step"]
+    pt = ["| part | us per step | share of (b) |", "|---|---:|---:|"]
+    for label, key in (("MuJoCo (mj_step1 + mj_step2)", "mujoco_us_per_step"),
+                       ("hydraulics + friction (plant_step)", "hydraulics_friction_us_per_step"),
+                       (f"controller ({pr['controller_us_per_sample']:.2f} us a sample)",
+                        "controller_us_per_step"),
+                       ("metrics (per block)", "metrics_us_per_step"),
+                       ("MCAP recorder", "mcap_us_per_step"),
+                       ("rerun recorder (calling thread)", "rerun_us_per_step")):
+        pt.append(f"| {label} | {pr[key]:.3f} | {100 * pr[key] / bt:.0f} % |")
+    iv = ["| mode | solver | wall (s) | RMS vs converged | max vs converged |",
+          "|---|---|---:|---:|---:|"]
+    for r in res.get("ivp", {}).get("runs", []):
+        iv.append(f"| {'compensation' if r['compensation'] else 'no compensation'} | "
+                  f"{r['solver']} | {r['wall_s']:.2f} | "
+                  f"{100 * r.get('rms_rel_to_reference', 0):.2f} % | "
+                  f"{100 * r.get('max_rel_to_reference', 0):.2f} % |")
+    page = path.read_text(encoding="utf-8")
+    for name, body in (("figures", "\n".join(fig)), ("targets", "\n".join(tg)),
+                       ("parts", "\n".join(pt)), ("ivp", "\n".join(iv))):
+        page = _replace(page, name, body)
+    path.write_text(page, encoding="utf-8")
+
+
 if __name__ == "__main__":
+    if len(sys.argv) == 4 and sys.argv[1] == "--doc":
+        write_doc(json.loads(Path(sys.argv[2]).read_text()), Path(sys.argv[3]))
+        sys.exit(0)
     sys.exit(main())
