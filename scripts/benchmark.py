@@ -177,7 +177,10 @@ def logged_loop(cfg, repeats: int, pipeline: bool) -> dict:
 
 # --------------------------------------------------------------------------- the parts
 def parts(cfg, repeats: int) -> dict:
-    """Per-step cost of each part, from compiled micro-loops at the run's own states."""
+    """Per-step cost of each part, from compiled micro-loops at the run's own states.
+
+    The minimum over the repeats (the cost of the code, not of the machine's other jobs).
+    """
     import numpy as np
 
     from hydrocascade._mjc import FNS
@@ -218,7 +221,7 @@ def parts(cfg, repeats: int) -> dict:
         w0 = time.perf_counter()
         _mj_loop(FNS, start.m._address, d._address, n)
         best.append((time.perf_counter() - w0) / n)
-    out["mujoco_us_per_step"] = 1e6 * _median(best)
+    out["mujoco_us_per_step"] = 1e6 * min(best)
     act = sim.actuators
     y, ydot = sim.arm.y(sim.d), sim.arm.ydot(sim.d)
     u = np.full(sim.n_c, 1.5)  # open: flows, pressures and friction all active
@@ -228,7 +231,7 @@ def parts(cfg, repeats: int) -> dict:
         w0 = time.perf_counter()
         _plant_loop(y, ydot, u, dt, n, act.kernel_args())
         best.append((time.perf_counter() - w0) / n)
-    out["hydraulics_friction_us_per_step"] = 1e6 * _median(best)
+    out["hydraulics_friction_us_per_step"] = 1e6 * min(best)
     c = sim.controller
     q, qd = sim.d.qpos[sim.arm.qpos_adr].copy(), sim.d.qvel[sim.arm.dof_adr].copy()
     best = []
@@ -237,7 +240,7 @@ def parts(cfg, repeats: int) -> dict:
         w0 = time.perf_counter()
         _ctrl_loop(q, qd, act.p_a.copy(), act.p_b.copy(), n, c.T, c.kernel_args)
         best.append((time.perf_counter() - w0) / n)
-    out["controller_us_per_sample"] = 1e6 * _median(best)
+    out["controller_us_per_sample"] = 1e6 * min(best)
     out["controller_us_per_step"] = out["controller_us_per_sample"] / sim.ctrl_every
     # logging: the recorders on the run's blocks, per simulated second and per step
     sim_s = res.t_end
@@ -255,8 +258,8 @@ def parts(cfg, repeats: int) -> dict:
                 best.append(time.perf_counter() - w0)
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
-        out[f"{name}_s_per_sim_s"] = _median(best) / sim_s
-        out[f"{name}_us_per_step"] = 1e6 * _median(best) / sim_s * dt
+        out[f"{name}_s_per_sim_s"] = min(best) / sim_s
+        out[f"{name}_us_per_step"] = 1e6 * min(best) / sim_s * dt
     # metrics, envelope checks, block hand-over: what the loop's Python does per block
     from hydrocascade.analysis import MetricsAccumulator
     acc = MetricsAccumulator(sim.trajectory.phases(), list(sim.arm.joint_names),
