@@ -49,16 +49,34 @@ def paper_polynomial_as_printed(t: float) -> float:
     return (-0.02 * t**7 + 0.4 * t**6 - 2.8 * t**5 + 7.0 * t**4) * 1e-3
 
 
-@dataclass(frozen=True)
-class PaperTrajectory:
-    """q_d(t) of Eq. 22 on joint 1; other joints hold ``hold`` (rad)."""
+class JointOneReference:
+    """A reference that moves joint 1 while every other joint holds ``hold`` (rad).
 
-    cfg: TrajectoryConfig
-    hold: tuple[float, ...] = ()
+    Subclasses define ``joint1(t) -> (q, qdot, qddot, qdddot)``.
+    """
+
+    hold: tuple[float, ...]
 
     @property
     def n_joints(self) -> int:
         return 1 + len(self.hold)
+
+    def evaluate(self, t: float, out: np.ndarray | None = None) -> np.ndarray:
+        """(4, n_joints): rows q_d, qdot_d, qddot_d, qdddot_d at time t."""
+        out = np.zeros((4, self.n_joints)) if out is None else out
+        out[:, 0] = self.joint1(t)
+        if self.n_joints > 1:
+            out[0, 1:] = self.hold
+            out[1:, 1:] = 0.0
+        return out
+
+
+@dataclass(frozen=True)
+class PaperTrajectory(JointOneReference):
+    """q_d(t) of Eq. 22 on joint 1; other joints hold ``hold`` (rad)."""
+
+    cfg: TrajectoryConfig
+    hold: tuple[float, ...] = ()
 
     def joint1(self, t: float) -> tuple[float, float, float, float]:
         """(q, qdot, qddot, qdddot) of joint 1 at time t (SI: rad, rad/s, ...)."""
@@ -75,15 +93,6 @@ class PaperTrajectory:
             p, dp, ddp, dddp = septic((t - c.t_hold) / T)
             return (c.q_end - dq * p, -dq * dp / T, -dq * ddp / T**2, -dq * dddp / T**3)
         return c.q_start, 0.0, 0.0, 0.0
-
-    def evaluate(self, t: float, out: np.ndarray | None = None) -> np.ndarray:
-        """(4, n_joints): rows q_d, qdot_d, qddot_d, qdddot_d at time t."""
-        out = np.zeros((4, self.n_joints)) if out is None else out
-        out[:, 0] = self.joint1(t)
-        if self.n_joints > 1:
-            out[0, 1:] = self.hold
-            out[1:, 1:] = 0.0
-        return out
 
     def phases(self) -> list[tuple[str, float, float]]:
         """(name, start, end) of the experiment's four phases (the last ends at +inf)."""
@@ -233,7 +242,7 @@ def _mount_geometry(cfg: Config) -> tuple[float, float, float, float, float]:
 
 
 @dataclass(frozen=True)
-class CylinderTrajectory:
+class CylinderTrajectory(JointOneReference):
     """Joint 1 moved so that cylinder 1 follows a stroke reference (identification runs).
 
     ``cylinder_velocity``: from the stroke y0 = y(q_start) the speed ramps smoothly (septic)
@@ -246,10 +255,6 @@ class CylinderTrajectory:
     cfg: TrajectoryConfig
     hold: tuple[float, ...] = ()
     geometry: tuple[float, float, float, float, float] = (0.45, 0.15, -1.0108, 0.35, 0.2)
-
-    @property
-    def n_joints(self) -> int:
-        return 1 + len(self.hold)
 
     @property
     def kind(self) -> str:
@@ -297,15 +302,6 @@ class CylinderTrajectory:
             p = self.kernel_params()
             object.__setattr__(self, "_p", p)
         return p
-
-    def evaluate(self, t: float, out: np.ndarray | None = None) -> np.ndarray:
-        """(4, n_joints): rows q_d, qdot_d, qddot_d, qdddot_d at time t."""
-        out = np.zeros((4, self.n_joints)) if out is None else out
-        out[:, 0] = self.joint1(t)
-        if self.n_joints > 1:
-            out[0, 1:] = self.hold
-            out[1:, 1:] = 0.0
-        return out
 
     def end_of_motion(self) -> float:
         c = self.cfg
