@@ -6,7 +6,10 @@ Each case is a fresh ``hydrocascade sweep`` of studies/throughput.toml (the pape
 24 s experiment, N identical samples) into its own output directory, so "runs/min" (N
 over the wall time of the whole command) includes starting the workers and, for Ray,
 the local cluster. "steady" leaves the start-up out: workers x 60 s over the mean time
-a worker spent per sample (the results' ``wall_time`` column).
+a worker spent per sample (the results' ``wall_time`` column). With ``--repeats R`` each
+case runs R times and the fastest is kept: other work on a shared machine only slows a
+case down, so the fastest repeat is the closest to this machine's own throughput (the
+1-minute load average before it is printed beside it).
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=24)
     ap.add_argument("--full-samples", type=int, default=8)
     ap.add_argument("--backends", default="local,ray")
+    ap.add_argument("--repeats", type=int, default=1)
     a = ap.parse_args()
     print("| backend | workers | --logs | runs | wall [s] | runs/min (with start-up) | "
           "s per run in a worker | runs/min steady | MB written | load before |")
@@ -57,8 +61,13 @@ def main() -> None:
             for logs in ("none", "summary", "full"):
                 for jobs in (1, 2):
                     n = a.full_samples if logs == "full" else a.samples
-                    load = os.getloadavg()[0]  # other work on the machine skews the case
-                    r = run(Path(d), backend, jobs, logs, n)
+                    best = None
+                    for _ in range(a.repeats):
+                        load_now = os.getloadavg()[0]  # other work on the machine skews it
+                        r = run(Path(d), backend, jobs, logs, n)
+                        if best is None or r["wall"] < best["wall"]:
+                            best, load = r, load_now
+                    r = best
                     print(f"| {backend} | {jobs} | {logs} | {n} | {r['wall']:.1f} | "
                           f"{r['per_min']:.1f} | {r['per_run']:.2f} | {r['steady']:.1f} | "
                           f"{r['MB']:.0f} | {load:.2f} |", flush=True)
