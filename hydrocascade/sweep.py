@@ -84,6 +84,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import difflib
+import functools
 import hashlib
 import itertools
 import json
@@ -162,6 +163,7 @@ def _number(where: str, v, *, positive=False) -> float:
     return float(v)
 
 
+@functools.lru_cache(maxsize=1)
 def _config_keys() -> dict[str, tuple[str, str]]:
     """Every dotted configuration key -> (unit, allowed)."""
     return {k: (unit, allowed) for k, unit, allowed, _ in describe()
