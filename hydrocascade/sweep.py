@@ -125,7 +125,7 @@ BACKENDS = ("local", "ray")
 MODEL_ERROR = "controller.model_error."
 #: columns every row has (besides the parameters and the metrics)
 FIXED_COLUMNS = ("sample", "grid_point", "draw", "seed", "status", "reason", "config_sha",
-                 "wall_time")
+                 "wall_time", "code")
 #: prefixes of metric columns (a parameter name may not start with one)
 METRIC_PREFIXES = ("joints.", "cylinders.", "lyapunov.", "events.", "ffhat.", "gains.",
                    "residual.", "samples", "duration", "t_end")
@@ -876,6 +876,30 @@ def gain_stats(cfg: Config) -> dict:
     return out
 
 
+@functools.lru_cache(maxsize=1)
+def code_digest() -> str:
+    """SHA-256 (12 hex digits) of the package's sources and bundled models, as imported.
+
+    Each row carries the digest its worker computed when it ran, so a study whose rows
+    come from different versions of hydrocascade (edited between a stop and a resume, or
+    under a running study) shows it, and the sweep warns.
+    """
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    files = sorted(p for p in root.rglob("*") if p.suffix in (".py", ".xml")
+                   and "__pycache__" not in p.parts)
+    models = root.parent / "models"
+    if models.is_dir():  # an editable install: the MJCF lives beside the package
+        files += sorted(models.glob("*.xml"))
+    for f in files:
+        h.update(f.name.encode())
+        try:
+            h.update(f.read_bytes())
+        except OSError:
+            h.update(b"<unreadable>")
+    return h.hexdigest()[:12]
+
+
 def run_sample(task: dict) -> dict:
     """Run one sample (a worker: local process or Ray task); its result row.
 
@@ -890,7 +914,8 @@ def run_sample(task: dict) -> dict:
     from .sim import Simulation
 
     t0 = time.perf_counter()
-    row: dict = {"sample": task["index"], "status": "error", "reason": None}
+    row: dict = {"sample": task["index"], "status": "error", "reason": None,
+                 "code": code_digest()}
     files: dict[str, bytes] = {}
     try:
         cfg = load_config_text(task["config_toml"], source=f"sample {task['index']}")
@@ -1323,6 +1348,11 @@ def _run_study(study, out, samples, fp, done, backend, jobs, address, logs, forc
                 plot_from_spec(cols, meta, spec, out / "plots", study.base)
             except ConfigError as e:
                 print(f"warning: plot {i + 1}: {e}", file=sys.stderr)
+    codes = sorted({r.get("code") for r in all_rows if r.get("code")})
+    if len(codes) > 1:
+        print(f"warning: the rows of this study come from {len(codes)} versions of "
+              f"hydrocascade (column 'code': {', '.join(codes)}); rerun with --force for "
+              "results of one version", file=sys.stderr)
     counts: dict[str, int] = {}
     for r in all_rows:
         counts[r["status"]] = counts.get(r["status"], 0) + 1

@@ -236,6 +236,7 @@ def test_local_sweep_writes_table(local_run):
                 "ffhat.hold.cylinder1.mean", "ffhat.hold.cylinder1.change",
                 "residual.max_abs_error", "gains.eq19.holds", "gains.eq20.bound"):
         assert col in r, col
+    assert len({r["code"] for r in rows}) == 1  # one version of hydrocascade
     # without compensation the estimate is zero
     assert rows[2]["ffhat.hold.cylinder1.mean"] == 0.0
     assert (out / "results.csv").read_text().count("\n") == 5
