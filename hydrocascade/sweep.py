@@ -370,7 +370,8 @@ def _parse_parameter(i: int, raw: Any, keys_info: dict) -> Parameter:
                 raise ConfigError(f"{where}: log = true needs a positive range, got "
                                   f"[{rng[0]}, {rng[1]}]")
             vals = np.geomspace(lo, hi, steps) if log else np.linspace(lo, hi, steps)
-            p.values = [float(v) for v in vals]
+            # 12 significant digits: 300.0, not 300.0000000000001 (the grid is for people)
+            p.values = [float(f"{v:.12g}") for v in vals]
             p.sampling = "grid"
             return p
         if sampling == "grid":
