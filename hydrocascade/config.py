@@ -591,18 +591,23 @@ def load_config_text(text: str, overrides: list[str] | None = None, source="<str
     return config_from_dict(apply_overrides(data, overrides or []))
 
 
+def read_input_file(path: str | Path, what: str) -> str:
+    """The text of an input file; a missing or unreadable one is a ConfigError naming it."""
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: {what} not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{p}: cannot read the {what} ({e})") from None
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
     """The defaults, updated by a TOML file (if given) and ``dotted.key=value`` overrides."""
     if path is None:
         return config_from_dict(apply_overrides({}, overrides or []))
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: configuration file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{p}: cannot read the configuration file ({e})") from None
-    return load_config_text(text, overrides, source=str(p))
+    text = read_input_file(path, "configuration file")
+    return load_config_text(text, overrides, source=str(Path(path)))
 
 
 def controller_model_config(cfg: Config) -> Config:

@@ -27,6 +27,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from .config import Config, ConfigError, to_toml
 from .sim import RunResult, Simulation
 
@@ -67,11 +69,16 @@ def summary_dict(cfg: Config, res: RunResult) -> dict:
 
 
 def json_safe(x):
-    """A copy of nested dicts/lists with NaN and inf as None (JSON has neither)."""
+    """A copy of nested dicts/lists/tuples with NaN and inf as None (JSON has neither) and
+    numpy scalars as Python numbers."""
     if isinstance(x, dict):
         return {k: json_safe(v) for k, v in x.items()}
-    if isinstance(x, list):
+    if isinstance(x, (list, tuple)):
         return [json_safe(v) for v in x]
+    if isinstance(x, np.floating):
+        x = float(x)
+    elif isinstance(x, np.integer):
+        return int(x)
     if isinstance(x, float) and not math.isfinite(x):
         return None
     return x

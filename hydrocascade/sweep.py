@@ -110,6 +110,7 @@ from .config import (
     config_from_dict,
     describe,
     load_config,
+    read_input_file,
     to_dict,
     to_toml,
 )
@@ -622,13 +623,7 @@ def _fmt(v) -> str:
 def load_study(path: str | Path, overrides: list[str] | None = None) -> Study:
     """Parse and validate a study spec; every sample's configuration is checked."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: study spec not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{path}: cannot read the study spec ({e})") from None
-    return load_study_text(text, overrides, source=path)
+    return load_study_text(read_input_file(path, "study spec"), overrides, source=path)
 
 
 def load_study_text(text: str, overrides: list[str] | None = None,

@@ -43,11 +43,11 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Config, ConfigError, load_config, load_config_text, to_toml
+from ..runner import json_safe
 from .friction_map import (
     check_out,
     check_overrides,
     default_out,
-    finite,
     pct,
     run_pool,
     sensors_label,
@@ -326,7 +326,7 @@ def run_friction_dynamic(out: Path | None, overrides: list[str] | None = None,
     doc["wall_time"]["total"] = time.perf_counter() - wall0
     md = markdown(doc)
     (out / "friction_dynamic.md").write_text(md, encoding="utf-8")
-    (out / "friction_dynamic.json").write_text(json.dumps(finite(doc), indent=2) + "\n",
+    (out / "friction_dynamic.json").write_text(json.dumps(json_safe(doc), indent=2) + "\n",
                                                encoding="utf-8")
     print()
     print(md)

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import math
 import multiprocessing as mp
 import sys
 import time
@@ -49,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Config, ConfigError, load_config, load_config_text, to_toml
+from ..runner import json_safe
 
 __all__ = ["run_friction_map", "velocity_grid", "run_plan", "PARAMS"]
 
@@ -121,19 +121,6 @@ def run_pool(worker, jobs: dict[str, tuple], workers: int = 2) -> dict[str, dict
     return out
 
 
-def finite(x):
-    """JSON has no NaN/inf: null instead."""
-    if isinstance(x, dict):
-        return {k: finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [finite(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, np.floating):
-        return finite(float(x))
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
 
 
 def pct(est: float, true: float) -> float:
@@ -404,7 +391,7 @@ def run_friction_map(out: Path | None, overrides: list[str] | None = None, force
     doc["wall_time"]["total"] = time.perf_counter() - wall0
     md = markdown(doc)
     (out / "friction_map.md").write_text(md, encoding="utf-8")
-    (out / "friction_map.json").write_text(json.dumps(finite(doc), indent=2) + "\n",
+    (out / "friction_map.json").write_text(json.dumps(json_safe(doc), indent=2) + "\n",
                                            encoding="utf-8")
     print()
     print(md)
