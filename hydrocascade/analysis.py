@@ -9,9 +9,10 @@ agree by construction. Metrics (SI units):
   ``.max_abs_error``; ``steady_state_error``: mean of q - q_d over the last second of each
   hold (hold, rest);
 * ``cylinders.<name>``: peak and lowest chamber pressures, valve saturation time,
-  dead-zone dwell time (spool inside the overlap, opening 0), RMS and max of the friction
-  estimate error f_f hat - f_f;
-* ``lyapunov``: max, final, and mean over the last second of V (Eq. A11).
+  dead-zone dwell time (spool inside the overlap, opening 0), and, for a controller that
+  logs ``f_friction_estimate``, RMS and max of the friction estimate error f_f hat - f_f;
+* ``lyapunov`` (a controller that logs ``lyapunov_V``, the cascade): max, final, and mean
+  over the last second of V (Eq. A11).
 
 ``joints.<name>.reference_span`` is the distance the reference covers (max q_d - min q_d).
 :func:`run_warnings` turns metrics and event counts into the run's physical findings
@@ -86,6 +87,7 @@ class MetricsAccumulator:
         self.p_min = np.full((2, nc), np.inf)
         self.sat = np.zeros(nc)
         self.dwell = np.zeros(nc)
+        self.has_ff = False
         self.ff_sq = np.zeros(nc)
         self.ff_max = np.zeros(nc)
         self.V_max = 0.0
@@ -129,15 +131,18 @@ class MetricsAccumulator:
             np.minimum(self.p_min[j], cyl[f].min(axis=0), out=self.p_min[j])
         self.sat += np.sum(np.abs(cyl["valve_command"]) >= self.u_max - 1e-12, axis=0)
         self.dwell += np.sum(cyl["opening"] == 0.0, axis=0)
-        ctl = block.topics["/controller/state"]
-        de = ctl["f_friction_estimate"] - cyl["f_friction"]
-        self.ff_sq += np.sum(de * de, axis=0)
-        np.maximum(self.ff_max, np.max(np.abs(de), axis=0), out=self.ff_max)
-        V = ctl["lyapunov_V"]
-        self.V_max = max(self.V_max, float(np.max(V)))
-        self.V_last = float(V[-1])
-        self._V_tail.append((t, V.copy()))
-        self._trim(self._V_tail, float(t[-1]))
+        ctl = block.topics.get("/controller/state", {})
+        if "f_friction_estimate" in ctl:  # a controller that estimates friction
+            self.has_ff = True
+            de = ctl["f_friction_estimate"] - cyl["f_friction"]
+            self.ff_sq += np.sum(de * de, axis=0)
+            np.maximum(self.ff_max, np.max(np.abs(de), axis=0), out=self.ff_max)
+        if "lyapunov_V" in ctl:  # a controller that reports the Lyapunov function
+            V = ctl["lyapunov_V"]
+            self.V_max = max(self.V_max, float(np.max(V)))
+            self.V_last = float(V[-1])
+            self._V_tail.append((t, V.copy()))
+            self._trim(self._V_tail, float(t[-1]))
         self.t_last = float(t[-1])
 
     @staticmethod
@@ -172,9 +177,11 @@ class MetricsAccumulator:
                 "p_a_min": float(self.p_min[0, c]), "p_b_min": float(self.p_min[1, c]),
                 "valve_saturation_time": float(self.sat[c] * dt),
                 "deadzone_dwell_time": float(self.dwell[c] * dt),
-                "friction_estimate_rms_error": _rms(self.ff_sq[c], self.n),
-                "friction_estimate_max_error": float(self.ff_max[c]),
             }
+            if self.has_ff:
+                out["cylinders"][name].update({
+                    "friction_estimate_rms_error": _rms(self.ff_sq[c], self.n),
+                    "friction_estimate_max_error": float(self.ff_max[c])})
         if self._V_tail:
             Vt = np.concatenate([r[1] for r in self._V_tail])
             tt = np.concatenate([r[0] for r in self._V_tail])
@@ -273,8 +280,8 @@ def hold_friction_stats(history: dict, phases, cylinder_names, t_end: float) -> 
     """
     out: dict = {}
     t = history["time"]
-    if t.size == 0:
-        return out
+    if t.size == 0 or "f_friction_estimate" not in history["/controller/state"]:
+        return out  # nothing run, or a controller without a friction estimate
     fh = history["/controller/state"]["f_friction_estimate"]
     ff = history["/cylinder/state"]["f_friction"]
     for name, t0, t1 in phases:
@@ -346,9 +353,11 @@ def gain_stats(conditions) -> dict:
     return out
 
 
-#: the log fields that :func:`hold_friction_stats` and :func:`residual_stats` read
+#: the log fields that :func:`hold_friction_stats`, :func:`residual_stats` and
+#: :func:`activity_stats` read (a controller without a friction estimate has no
+#: ``f_friction_estimate``: :class:`HistoryRecorder` keeps the fields a run has)
 RUN_STATS_FIELDS = {"/arm/state": ("q_error",),
-                    "/cylinder/state": ("f_friction", "valve_command"),
+                    "/cylinder/state": ("f_friction", "valve_command", "opening", "p_a", "p_b"),
                     "/controller/state": ("f_friction_estimate",)}
 
 
@@ -368,7 +377,8 @@ class HistoryRecorder:
 
     def write(self, block: LogBlock) -> None:
         self._time.append(block.time_ns.copy())
-        self._data.append({t: {f: block.topics[t][f].copy() for f in fs}
+        self._data.append({t: {f: block.topics[t][f].copy() for f in fs
+                               if f in block.topics.get(t, {})}
                            for t, fs in self.fields.items()})
 
     def close(self, status: str, reason: str | None = None) -> None:
@@ -380,5 +390,61 @@ class HistoryRecorder:
             return {"time": np.zeros(0)}
         out: dict = {"time": np.concatenate(self._time) * 1e-9}
         for t, fs in self.fields.items():
-            out[t] = {f: np.concatenate([d[t][f] for d in self._data]) for f in fs}
+            out[t] = {f: np.concatenate([d[t][f] for d in self._data]) for f in fs
+                      if f in self._data[0][t]}
         return out
+
+
+#: units of :func:`activity_stats`' values (``activity.*`` and per cylinder)
+ACTIVITY_UNITS = {"supply_energy": "J", "valve_reversals": "1", "command_travel": "V/s"}
+
+
+def activity_stats(history: dict, cfg, cylinder_names) -> dict:
+    """What the valves did over a run, from its log (``history``: topic -> field -> array,
+    and "time"), per cylinder and in total (``activity.*``):
+
+    * ``supply_energy`` [J]: the hydraulic energy drawn from the supply, the sum over the
+      log rows of p_s Q_s dt, Q_s the flow through the supply edge at the logged opening x
+      and chamber pressures (P->A for x > 0, P->B for x < 0; negative when a chamber above
+      supply pressure pushes oil back), :func:`hydrocascade.hydraulics.orifice_flow`;
+    * ``valve_reversals`` [1]: how often the opening changed sign (+ to - or - to +,
+      closed rows between them skipped): chatter, hunting, a limit cycle;
+    * ``command_travel`` [V/s]: the mean rate of change of the valve command,
+      sum |delta u| / duration (valve activity; wear and noise grow with it).
+
+    Sampled at the log rate: at 1 kHz it resolves the command (held between controller
+    samples) exactly and the energy to the row.
+    """
+    from .actuators import DP_E, K_A, K_B, P_S, cylinder_table
+    from .hydraulics import orifice_flow
+
+    t = history.get("time")
+    if t is None or t.size < 2:
+        return {}
+    cyl = history["/cylinder/state"]
+    x, pa, pb, u = cyl["opening"], cyl["p_a"], cyl["p_b"], cyl["valve_command"]
+    dt = float(np.median(np.diff(t)))
+    duration = float(t[-1] - t[0]) + dt
+    table = cylinder_table(cfg, list(cylinder_names))
+    out: dict = {}
+    totals = {"supply_energy": 0.0, "valve_reversals": 0, "command_travel": 0.0}
+    for i, name in enumerate(cylinder_names):
+        ps, ka, kb, dpe = (float(table[i, c]) for c in (P_S, K_A, K_B, DP_E))
+        xi, pai, pbi = x[:, i], pa[:, i], pb[:, i]
+        q = np.zeros(xi.shape[0])
+        for r in np.flatnonzero(xi):
+            xr = float(xi[r])
+            q[r] = orifice_flow(ka, xr, ps - float(pai[r]), dpe) if xr > 0.0 else \
+                orifice_flow(kb, -xr, ps - float(pbi[r]), dpe)
+        energy = float(np.sum(ps * q) * dt)
+        signs = np.sign(xi[xi != 0.0])
+        reversals = int(np.count_nonzero(np.diff(signs))) if signs.size > 1 else 0
+        travel = float(np.sum(np.abs(np.diff(u[:, i]))) / duration)
+        out[f"cylinders.{name}.supply_energy"] = energy
+        out[f"cylinders.{name}.valve_reversals"] = reversals
+        out[f"cylinders.{name}.command_travel"] = travel
+        totals["supply_energy"] += energy
+        totals["valve_reversals"] += reversals
+        totals["command_travel"] += travel
+    out.update({f"activity.{k}": v for k, v in totals.items()})
+    return out

@@ -8,7 +8,8 @@ Output directory (``--out``, default ``runs/sweeps/<name>``)::
     rows.jsonl        the journal: one result row per finished sample, appended as they come
     results.parquet   the table, one row per sample sorted by sample index (+ results.csv)
     runs/NNNNN/       each sample's run directory (--logs summary: config.toml and
-                      summary.json; full: also run.mcap and run.rrd; none: no run directory)
+                      summary.json; mcap: also run.mcap; full: also run.mcap and run.rrd;
+                      none: no run directory)
     plots/            the figures of the spec's [[plot]] tables
 
 Started again with the same ``--out`` (after Ctrl-C, say), a sweep skips the samples
@@ -41,7 +42,7 @@ from .spec import Sample, Study, load_study
 __all__ = ["run_study", "run_sample", "SweepResult", "Progress", "sweep_main", "LOGS",
            "BACKENDS", "code_digest"]
 
-LOGS = ("none", "summary", "full")
+LOGS = ("none", "summary", "mcap", "full")
 BACKENDS = ("local", "ray")
 
 
@@ -92,7 +93,7 @@ def _kinematics(cfg):
 def run_sample(task: dict) -> dict:
     """Run one sample (a worker: local process or Ray task); its result row.
 
-    ``task``: index, config_toml, logs ("none" | "summary" | "full"), run_dir (written
+    ``task``: index, config_toml, logs ("none" | "summary" | "mcap" | "full"), run_dir (written
     in place) or return_files (the run directory's files come back as bytes, for
     cluster nodes that do not share the driver's disk), gain_conditions.
 
@@ -132,8 +133,8 @@ def run_sample(task: dict) -> dict:
                 res = sim.run(recorders=[kept])
                 history = kept.history()
             else:
-                full = logs == "full"
-                outcome = run_to_directory(cfg, Path(run_dir), mcap=full, rerun=full,
+                outcome = run_to_directory(cfg, Path(run_dir), mcap=logs in ("mcap", "full"),
+                                           rerun=logs == "full",
                                            handle_signals=False, force=True,
                                            keep_history=True)
                 res = outcome.result

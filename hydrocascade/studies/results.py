@@ -25,7 +25,7 @@ FIXED_COLUMNS = ("sample", "grid_point", "draw", "seed", "status", "reason", "co
                  "wall_time", "code")
 #: prefixes of metric columns (a parameter name may not start with one)
 METRIC_PREFIXES = ("joints.", "cylinders.", "lyapunov.", "events.", "ffhat.", "gains.",
-                   "residual.", "samples", "duration", "t_end")
+                   "residual.", "activity.", "samples", "duration", "t_end")
 
 
 def flatten(d: dict, prefix: str = "") -> dict:
@@ -46,7 +46,7 @@ def flatten(d: dict, prefix: str = "") -> dict:
 def run_columns(cfg: Config, res, history: dict | None = None, gain_conditions: bool = True,
                 kinematics=None) -> dict:
     """The columns of one run's row: status, reason, t_end, the summary's metrics and
-    events, the friction estimate over the holds and the residual set (from ``history``,
+    events, the friction estimate over the holds the residual set and the valves' activity (from ``history``,
     default the run's own, if kept), and with ``gain_conditions`` the gain conditions.
 
     ``res``: the :class:`hydrocascade.sim.RunResult` of ``cfg``; ``history``: at least
@@ -54,7 +54,7 @@ def run_columns(cfg: Config, res, history: dict | None = None, gain_conditions: 
     :func:`hydrocascade.gains.reference_motion` of a configuration (default that function
     itself; a worker passes one that remembers them).
     """
-    from ..analysis import gain_stats, hold_friction_stats, residual_stats
+    from ..analysis import activity_stats, gain_stats, hold_friction_stats, residual_stats
     from ..gains import evaluate, reference_motion
     from ..runner import summary_dict
     from ..trajectory import phases as task_phases
@@ -68,6 +68,7 @@ def run_columns(cfg: Config, res, history: dict | None = None, gain_conditions: 
         row.update(hold_friction_stats(history, task_phases(cfg), res.cylinder_names,
                                        res.t_end))
         row.update(residual_stats(history, res.joint_names, res.cylinder_names))
+        row.update(activity_stats(history, cfg, res.cylinder_names))
     if gain_conditions and cfg.controller.kind == "cascade":
         try:
             conds = evaluate(cfg, motion=(kinematics or reference_motion)(cfg))

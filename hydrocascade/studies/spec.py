@@ -98,6 +98,8 @@ TARGETS = ("plant", "controller", "both")
 DISTRIBUTIONS = ("uniform", "normal", "lognormal")
 SAMPLINGS = ("grid", "random", "lhs")
 MODEL_ERROR = "controller.model_error."
+#: the prefix of a controller's own parameters (checked when each sample is built)
+PARAMS = "controller.params."
 
 _STUDY_KEYS = {"name": "a name for the study (default: the spec file's stem)",
                "seed": "the study seed (integer >= 0, default 0)",
@@ -133,7 +135,8 @@ def _number(where: str, v) -> float:
 @functools.lru_cache(maxsize=1)
 def _config_keys() -> tuple[str, ...]:
     """Every dotted configuration key (``hydrocascade config``'s)."""
-    return tuple(k for k, *_ in describe() if k != "controller.model_error")
+    return tuple(k for k, *_ in describe()
+                 if k not in ("controller.model_error", "controller.params"))
 
 
 @functools.lru_cache(maxsize=1)
@@ -148,11 +151,19 @@ def _get(data: dict, key: str):
     return node
 
 
+def _get_opt(data: dict, key: str):
+    """The value at ``key``, or None where the table has no such key."""
+    try:
+        return _get(data, key)
+    except (KeyError, TypeError):
+        return None
+
+
 def _set(data: dict, key: str, value) -> None:
     parts = key.split(".")
     node = data
     for p in parts[:-1]:
-        node = node[p]
+        node = node.setdefault(p, {}) if key.startswith(PARAMS) else node[p]
     node[parts[-1]] = value
 
 
@@ -243,7 +254,7 @@ def _parse_parameter(i: int, raw: Any, keys_info: tuple[str, ...]) -> Parameter:
                                   f"target = {t!r} contradicts it (leave target out or say "
                                   "'controller')")
             key, t = key[len(MODEL_ERROR):], "controller"
-        if key not in keys_info:
+        if key not in keys_info and not key.startswith(PARAMS):
             allowed = list(keys_info)
             guess = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
             hint = f"; did you mean '{guess[0]}'?" if guess else \
@@ -537,7 +548,8 @@ class Study:
         for p in self.parameters:
             v = values[p.name]
             for key in p.keys:
-                pb = _get(self.base_data, key)
+                pb = _get(self.base_data, key) if not key.startswith(PARAMS) else \
+                    _get_opt(self.base_data, key)
                 mb = base_err.get(key, pb)
                 if p.target in ("plant", "both"):
                     plant[key] = v * pb if p.relative else v
@@ -573,7 +585,7 @@ class Study:
 def _typed(key: str, v):
     """Integer keys get rounded draws (encoder counts, delay samples)."""
     if isinstance(v, float):
-        base = _get(_defaults(), key)
+        base = _get_opt(_defaults(), key)
         if isinstance(base, int) and not isinstance(base, bool) and math.isfinite(v):
             return int(round(v))
     return v
@@ -657,9 +669,9 @@ def load_study_text(text: str, overrides: list[str] | None = None,
                           "parameter is a column: give one a name = ...)")
     for p in params:
         for key in p.keys:
-            if p.relative and not _is_number(_get(base_data, key)):
+            if p.relative and not _is_number(_get_opt(base_data, key)):
                 raise ConfigError(f"parameter {p.name!r}: relative = true, but '{key}' is not "
-                                  f"a number (base value {_get(base_data, key)!r})")
+                                  f"a number (base value {_get_opt(base_data, key)!r})")
             if p.relative and p.target in ("controller", "both"):
                 mb = base_data["controller"]["model_error"].get(key)
                 if mb is not None and not _is_number(mb):
