@@ -589,6 +589,10 @@ def main(argv: list[str] | None = None) -> int:
         # a simulate process draws nothing with MuJoCo: skip its OpenGL set-up on import
         # (GLFW's library search, 40-150 ms), unless the user chose a backend
         os.environ.setdefault("MUJOCO_GL", "disable")
+        # nor does it multiply matrices large enough for BLAS threads (the kernels call no
+        # BLAS): one OpenBLAS thread spares numpy's import in this process and in the log
+        # writer 30-90 ms of CPU each, unless the user chose a number
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     try:
         rc = int(args.func(args))
         if argv is None and args.command == "simulate":
