@@ -170,7 +170,9 @@ def cmd_simulate(args) -> int:
     from .recorders.process import background_logs_default, prestart
 
     if not args.no_rerun and background_logs_default():
-        prestart("rerun")  # the log writer imports rerun while this process sets up the run
+        # the log writer imports rerun while this process sets up the run; forked from
+        # this process (nothing else runs yet), it shares its numpy import
+        prestart("rerun", fork=True)
     from .runner import check_out_dir, run_to_directory
 
     extra = []

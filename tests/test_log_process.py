@@ -165,6 +165,65 @@ def test_when_the_simulating_process_dies_the_child_closes_the_log_and_exits(tmp
     assert n == 1000  # every row that reached the pipe was written
 
 
+_FORK_DRIVER = textwrap.dedent("""
+    import os, sys, threading, time
+    sys.path.insert(0, sys.argv[3])
+    from hydrocascade.recorders import process
+    if sys.argv[2] == "thread":  # a second thread: a fork is refused
+        threading.Thread(target=time.sleep, args=(30,), daemon=True).start()
+    elif sys.argv[2] == "imported":  # the recorder's library already here: refused too
+        import rerun  # noqa: F401
+    process.prestart("rerun", fork=True)
+    child = process._idle[0]
+    import synthetic_run as synth
+    info = synth.make_info()
+    rec = process.ProcessRecorder("rerun", sys.argv[1])
+    rec.open(info)
+    for b in synth.make_blocks(info, duration=0.3, block_s=0.1):
+        rec.write(b)
+    rec.close("ok")
+    assert rec._child is None and child in process._idle  # the prestarted child wrote it
+    print(type(child.proc).__name__, child.proc.pid, os.getsid(child.proc.pid), flush=True)
+""")
+
+
+@pytest.mark.parametrize("mode", ["plain", "thread", "imported"])
+def test_the_command_line_forks_its_log_writer_where_it_is_safe(tmp_path, mode):
+    """prestart(fork=True), as the command line calls it first thing: in a process with one
+    thread (OpenBLAS's own threads count: the command line asks for none) that has not
+    imported rerun, the child is forked from it (numpy imported); otherwise a new
+    interpreter. Either way the recording is the one written here, and
+    the child lives in a session of its own and is gone when the process has exited."""
+    from hydrocascade.recorders.rerun_log import RerunRecorder
+
+    path = tmp_path / "run.rrd"
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")  # as the command line sets it
+    p = subprocess.run([sys.executable, "-c", _FORK_DRIVER, str(path), mode,
+                        str(Path(__file__).parent)], capture_output=True, text=True,
+                       timeout=120, cwd=tmp_path, env=env)
+    assert p.returncode == 0, p.stderr[-2000:]
+    kind, pid, sid = p.stdout.split()
+    assert kind == ("_Forked" if mode == "plain" else "Popen"), kind
+    assert sid == pid  # a session of its own
+    for _ in range(100):
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        raise AssertionError("the log writer outlived its process")
+    info = synth.make_info()
+    _write(RerunRecorder(tmp_path / "here.rrd"), info,
+           synth.make_blocks(info, duration=0.3, block_s=0.1))
+    here, there = _content(tmp_path / "here.rrd"), _content(path)
+    assert here.keys() == there.keys()
+    for key in here:
+        if key in {("/__properties", True)}:  # the creation time
+            continue
+        assert here[key] == there[key], key
+
+
 def test_a_run_directory_through_the_child_and_in_process_hold_the_same_recording(tmp_path):
     from hydrocascade.config import load_config
     from hydrocascade.runner import run_to_directory

@@ -7,9 +7,10 @@ final status through a pipe to a child process, where the real recorder (for ``"
 the one the recorder writes in this process (the same code on the same blocks); what
 changes is where the work is done:
 
-* the simulating process never imports the recorder's libraries (rerun takes 0.4-0.9 s
+* the simulating process never imports the recorder's libraries (rerun takes 0.3-0.9 s
   to import), and the child imports them while this process sets the run up
-  (:func:`prestart`);
+  (:func:`prestart`; the command line forks the child from its own process, numpy
+  imported, before anything else runs; otherwise it is a new interpreter);
 * encoding and writing run on another core, beside the simulation (a block costs this
   process one copy of its arrays into the pipe).
 
@@ -32,6 +33,7 @@ import os
 import pickle
 import queue
 import select
+import signal
 import struct
 import subprocess
 import sys
@@ -60,6 +62,8 @@ def background_logs_default() -> bool:
 
 #: the recorders a child can run: kind -> (module, class)
 KINDS = {"rerun": ("hydrocascade.recorders.rerun_log", "RerunRecorder")}
+#: the libraries of each kind: a process that has imported one does not fork its child
+_LIBRARIES = {"rerun": ("rerun", "hydrocascade.recorders.rerun_log")}
 
 _OPEN, _BLOCK, _CLOSE = 1, 2, 3  # requests
 _OK, _ERR, _ERR_WRITE = 0, 1, 2  # answers (_ERR_WRITE: a write failed, sent at once)
@@ -87,21 +91,123 @@ def _layout(info: RunInfo) -> list[tuple[str, str, int | None]]:
     return out
 
 
+def _can_fork(kind: str) -> bool:
+    """Whether this process may fork its log writer: Linux, the recorder's libraries not
+    imported yet (the child imports them itself), and one thread in the whole process
+    (native threads counted too: a lock held by another thread would stay held in the
+    child)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    if any(m in sys.modules for m in _LIBRARIES.get(kind, ())):
+        return False
+    try:
+        return len(os.listdir("/proc/self/task")) == 1
+    except OSError:
+        return False
+
+
+class _Forked:
+    """A log-writing process forked from this one, with what :class:`_Child` uses of a
+    ``subprocess.Popen``: ``pid``, ``stdin``, ``stdout``, ``poll``, ``wait``, ``kill``.
+
+    The child starts with this process's imports (numpy among them) instead of a new
+    interpreter's, in a session of its own, with the two pipes as its standard input and
+    output and no other descriptor of this process; it leaves with ``os._exit`` on every
+    path (nothing of this process's ``atexit`` runs there).
+    """
+
+    def __init__(self, kind: str):
+        to_child, from_child = os.pipe(), os.pipe()
+        for f in (sys.stdout, sys.stderr):  # no buffered output written twice
+            try:
+                f.flush()
+            except (AttributeError, OSError, ValueError):
+                pass
+        pid = os.fork()
+        if pid == 0:  # pragma: no cover - the child (its work is tested through the files)
+            code = 1
+            try:
+                os.setsid()
+                os.dup2(to_child[0], 0)
+                os.dup2(from_child[1], 1)
+                _close_inherited()
+                _child_main(kind)
+                code = 0
+            except BaseException:  # noqa: BLE001 - said on stderr, then the exit status
+                try:
+                    import traceback
+
+                    traceback.print_exc()
+                except BaseException:  # noqa: BLE001
+                    pass
+            finally:
+                os._exit(code)
+        os.close(to_child[0])
+        os.close(from_child[1])
+        self.pid = pid
+        self.returncode: int | None = None
+        self.stdin = os.fdopen(to_child[1], "wb", buffering=0)
+        self.stdout = os.fdopen(from_child[0], "rb", buffering=0)
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:  # reaped elsewhere
+                self.returncode = -1
+            else:
+                if pid:
+                    self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        import time
+
+        end = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if end is not None and time.monotonic() > end:
+                raise subprocess.TimeoutExpired(f"log writer {self.pid}", timeout)
+            time.sleep(0.005)
+        return self.returncode
+
+    def kill(self) -> None:
+        if self.poll() is None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def _close_inherited() -> None:  # pragma: no cover - in the forked child
+    """Closes every descriptor but 0, 1 and 2 (as ``subprocess`` does for a new process)."""
+    for name in os.listdir("/proc/self/fd"):
+        fd = int(name)
+        if fd > 2:
+            try:
+                os.close(fd)
+            except OSError:  # the listing's own descriptor, already closed
+                pass
+
+
 # ------------------------------------------------------------------ the parent's side
 class _Child:
     """One log-writing process and the two ends of its pipes."""
 
-    def __init__(self, kind: str):
-        root = str(Path(__file__).resolve().parents[2])  # where this hydrocascade lives
-        env = dict(os.environ)
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"]
-                                    if env.get("PYTHONPATH") else "")
+    def __init__(self, kind: str, fork: bool = False):
         self.kind = kind
         self.pid_owner = os.getpid()
-        self.proc = subprocess.Popen(
-            [sys.executable, "-c", "from hydrocascade.recorders.process import _child_main; "
-             "_child_main()", kind], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-            start_new_session=True, env=env, bufsize=0)
+        self.proc = _Forked(kind) if fork and _can_fork(kind) else None
+        if self.proc is None:
+            root = str(Path(__file__).resolve().parents[2])  # where this hydrocascade lives
+            env = dict(os.environ)
+            env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"]
+                                        if env.get("PYTHONPATH") else "")
+            # -P: not the working directory first on sys.path, which could hold another
+            # checkout's hydrocascade
+            self.proc = subprocess.Popen(
+                [sys.executable, "-P", "-c", "from hydrocascade.recorders.process import "
+                 "_child_main; _child_main()", kind], stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE, start_new_session=True, env=env, bufsize=0)
         self.w = self.proc.stdin.fileno()
         self.r = self.proc.stdout.fileno()
         try:
@@ -255,14 +361,23 @@ def _release(c: _Child) -> None:
             _idle.append(c)
 
 
-def prestart(kind: str = "rerun") -> None:
+def prestart(kind: str = "rerun", *, fork: bool = False) -> None:
     """Start a log-writing process for ``kind`` now (unless one is idle), so that its
-    imports run while this process sets the run up."""
+    imports run while this process sets the run up.
+
+    ``fork``: on Linux, in a process that runs one thread only, fork it from this process
+    after importing numpy here, instead of starting a new interpreter: the child starts
+    with numpy imported (about 0.1 s of CPU less). For a process's first moments (the
+    command line calls it before anything else), not for one that has imported the
+    recorder's own libraries.
+    """
     with _lock:
         pid = os.getpid()
         if any(c.kind == kind and c.pid_owner == pid and c.alive() for c in _idle):
             return
-    c = _Child(kind)
+    if fork:
+        import numpy  # noqa: F401 - the child's share of this process's imports
+    c = _Child(kind, fork=fork)
     with _lock:
         _all.append(c)
         _idle.append(c)
@@ -409,10 +524,9 @@ class ProcessRecorder:
 
 
 # ------------------------------------------------------------------- the child's side
-def _child_main() -> None:
-    """The log-writing process: answers on a private copy of fd 1, reads from fd 0."""
-    import signal
-
+def _child_main(kind: str | None = None) -> None:
+    """The log-writing process: answers on a private copy of fd 1, reads from fd 0
+    (``kind``: the recorder, :data:`KINDS`; default the first argument)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     rfd, wfd = os.dup(0), os.dup(1)
@@ -422,7 +536,7 @@ def _child_main() -> None:
     os.dup2(2, 1)  # whatever a library prints goes to standard error
     import importlib
 
-    module, name = KINDS[sys.argv[1]]
+    module, name = KINDS[kind or sys.argv[1]]
     recorder_class = getattr(importlib.import_module(module), name)  # its libraries, at once
 
     frames: queue.Queue = queue.Queue(maxsize=16)
