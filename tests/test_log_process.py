@@ -183,7 +183,10 @@ _FORK_DRIVER = textwrap.dedent("""
         rec.write(b)
     rec.close("ok")
     assert rec._child is None and child in process._idle  # the prestarted child wrote it
-    print(type(child.proc).__name__, child.proc.pid, os.getsid(child.proc.pid), flush=True)
+    with open(f"/proc/{child.proc.pid}/maps") as f:  # its native libraries
+        maps = f.read()
+    print(type(child.proc).__name__, child.proc.pid, os.getsid(child.proc.pid),
+          "mujoco" in maps, "llvmlite" in maps, "rerun" in maps, flush=True)
 """)
 
 
@@ -202,9 +205,11 @@ def test_the_command_line_forks_its_log_writer_where_it_is_safe(tmp_path, mode):
                         str(Path(__file__).parent)], capture_output=True, text=True,
                        timeout=120, cwd=tmp_path, env=env)
     assert p.returncode == 0, p.stderr[-2000:]
-    kind, pid, sid = p.stdout.split()
+    kind, pid, sid, mujoco, llvm, rerun = p.stdout.split()
     assert kind == ("_Forked" if mode == "plain" else "Popen"), kind
     assert sid == pid  # a session of its own
+    # rerun's libraries, and neither MuJoCo's nor numba's (forked before they were loaded)
+    assert (mujoco, llvm, rerun) == ("False", "False", "True")
     for _ in range(100):
         try:
             os.kill(int(pid), 0)
