@@ -17,15 +17,19 @@ in one process, ``--repeats`` interleaved repeats of each case (medians, with th
 
 then the cost of each part (compiled micro-loops of each kernel at the run's states; the
 recorders and their hand-offs on the blocks of a 6 s run, CPU of the calling thread); and,
-in fresh processes (skipped by ``--quick``): the whole ``hydrocascade simulate`` command
-with a warm numba cache (start-up at ``--duration 0.1``, the 24 s experiment and a 96 s
-run, whose difference gives the marginal cost of a simulated second), the resident memory
+in fresh processes (skipped by ``--quick``): the start-up, ``hydrocascade simulate
+--duration 0.1 --out DIR`` as a user types it (the console script, both logs, a warm numba
+cache: a warm-up run, then ``--startup-repeats`` runs; median, min, max, the CPU of the
+command and of its log writer, the load average), the whole command with a warm numba
+cache interleaved (start-up, the 24 s experiment and a 96 s run, whose difference gives
+the marginal cost of a simulated second), the resident memory
 of a 24 s and a 600 s logged run (this process and the log writer), the start-up with a
 cold cache, 8 logged runs on 1 and 2 worker processes, and the scipy ``solve_ivp`` model
 of the same closed loop (``scripts/ivp_reference.py``) at matched accuracy.
 
     python scripts/benchmark.py --out benchmark.json            # everything (~10 min)
     python scripts/benchmark.py --quick --out benchmark.json    # in-process cases, parts
+    python scripts/benchmark.py --startup --out startup.json    # the start-up only (~15 s)
     python scripts/benchmark.py --doc benchmark.json docs/performance.md   # its tables
 """
 
@@ -361,26 +365,119 @@ def in_process(case: str, overrides: list[str]) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+def command() -> list[str]:
+    """``hydrocascade`` as a user runs it: the console script installed beside this
+    interpreter (``python -m hydrocascade`` where there is none)."""
+    script = Path(PY).with_name("hydrocascade")
+    return [str(script)] if script.is_file() else [PY, "-m", "hydrocascade"]
+
+
 def _simulate_cmd(overrides: list[str], duration: float, out: Path) -> list[str]:
-    return ([PY, "-c", "import sys; from hydrocascade.cli import main; sys.exit(main())",
-             "simulate", "--duration", repr(duration), "--out", str(out), "--force"] +
+    """``hydrocascade simulate --duration D --out DIR`` (``DIR`` new: no ``--force``)."""
+    return (command() + ["simulate", "--duration", f"{duration:g}", "--out", str(out)] +
             [a for o in overrides for a in ("--set", o)])
+
+
+def command_env(root: Path | None = None) -> dict:
+    """The commands' environment: this one, with ``root`` first on PYTHONPATH (another
+    checkout), and without PYTHONDONTWRITEBYTECODE: a user's runs read the bytecode that
+    the first one (or pip) wrote, instead of compiling the package every time (0.1-0.2 s)."""
+    env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    if root is not None:
+        env["PYTHONPATH"] = str(root) + (os.pathsep + os.environ["PYTHONPATH"]
+                                         if os.environ.get("PYTHONPATH") else "")
+    return env
+
+
+# runs a command and reports (wall, CPU of the command, CPU of the processes it left
+# behind): a subreaper (Linux), so the log writer, which outlives the command by a few
+# milliseconds, is reaped here and its CPU time counted
+_TIMER = textwrap.dedent("""
+    import ctypes, json, os, subprocess, sys, time
+    try:
+        reaper = ctypes.CDLL(None).prctl(36, 1, 0, 0, 0) == 0  # PR_SET_CHILD_SUBREAPER
+    except (AttributeError, OSError):
+        reaper = False
+    with open(sys.argv[1], "wb") as err:
+        w0 = time.perf_counter()
+        proc = subprocess.Popen(sys.argv[2:], stdout=subprocess.DEVNULL, stderr=err)
+        _pid, status, ru = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - w0
+    left = 0.0
+    while reaper:
+        try:
+            _pid, _st, ru2 = os.wait4(-1, 0)
+        except ChildProcessError:
+            break
+        left += ru2.ru_utime + ru2.ru_stime
+    print(json.dumps({"exit": os.waitstatus_to_exitcode(status), "wall": wall,
+                      "cpu": ru.ru_utime + ru.ru_stime, "writer_cpu": left if reaper else None}))
+""")
 
 
 def _timed(cmd: list[str], env: dict, cwd: Path) -> tuple[float, float]:
     """(wall, CPU) of a whole command: from its start until it exited, as the shell's
     ``time`` sees it (the CPU of the process itself, not of the log writer it starts)."""
-    with tempfile.TemporaryFile() as err:
-        w0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL, stderr=err)
-        _pid, status, ru = os.wait4(proc.pid, 0)
-        wall = time.perf_counter() - w0
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        if proc.returncode:
-            err.seek(0)
-            raise RuntimeError(f"{' '.join(cmd[3:])}: exit {proc.returncode}: "
-                               f"{err.read().decode(errors='replace')[-2000:]}")
-    return wall, ru.ru_utime + ru.ru_stime
+    r = _timed_full(cmd, env, cwd)
+    return r["wall"], r["cpu"]
+
+
+def _timed_full(cmd: list[str], env: dict, cwd: Path) -> dict:
+    """``exit``, ``wall`` and ``cpu`` of the command (:func:`_timed`) and ``writer_cpu``,
+    that of the processes it left behind (its log writer; None where it cannot be
+    counted)."""
+    with tempfile.NamedTemporaryFile(prefix="hc-bench-err-") as err:
+        p = subprocess.run([PY, "-c", _TIMER, err.name, *cmd], env=env, cwd=cwd,
+                           capture_output=True, text=True)
+        if p.returncode:
+            raise RuntimeError(f"timing {' '.join(cmd)}: {p.stderr[-2000:]}")
+        r = json.loads(p.stdout.strip().splitlines()[-1])
+        if r["exit"]:
+            raise RuntimeError(f"{' '.join(cmd)}: exit {r['exit']}: "
+                               f"{Path(err.name).read_bytes().decode(errors='replace')[-2000:]}")
+    return r
+
+
+def startup(overrides: list[str], repeats: int = 7, against: Path | None = None) -> dict:
+    """The start-up: ``hydrocascade simulate --duration 0.1 --out DIR`` with both logs and
+    a warm numba cache, as a user types it (:func:`command`, a new DIR each time), one
+    warm-up run, then ``repeats`` runs (interleaved with ``against``'s, another checkout,
+    when given). Wall time until the command exited (median, min, max), its CPU and its
+    log writer's, and the load average before and after."""
+    roots = [ROOT] + ([Path(against).resolve()] if against else [])
+    envs = [command_env(r) for r in roots]
+    tmp = Path(tempfile.mkdtemp(prefix="hc-bench-startup-"))
+    runs: list[list[dict]] = [[] for _ in roots]
+    load0 = os.getloadavg()
+    try:
+        for j, env in enumerate(envs):  # bytecode, the numba cache, the page cache
+            _timed_full(_simulate_cmd(overrides, 0.1, tmp / f"warm-{j}"), env, tmp)
+        for i in range(repeats):
+            for j, env in enumerate(envs):
+                out = tmp / f"run-{j}-{i}"
+                runs[j].append(_timed_full(_simulate_cmd(overrides, 0.1, out), env, tmp))
+                shutil.rmtree(out, ignore_errors=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    load1 = os.getloadavg()
+
+    def figures(rs: list[dict]) -> dict:
+        walls = [r["wall"] for r in rs]
+        writer = [r["writer_cpu"] for r in rs if r["writer_cpu"] is not None]
+        return {"wall_s": _median(walls), "wall_min_s": min(walls), "wall_max_s": max(walls),
+                "all_wall_s": walls, "cpu_s": _median([r["cpu"] for r in rs]),
+                "writer_cpu_s": _median(writer) if writer else None}
+
+    out = {"command": "hydrocascade simulate --duration 0.1 --out DIR" +
+           "".join(f" --set {o}" for o in overrides),
+           "when": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+           "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+           "repeats": repeats, "warm_up_runs": 1, "loadavg_before": load0,
+           "loadavg_after": load1, **figures(runs[0])}
+    if against:
+        out["against"] = {"root": str(roots[1]), **figures(runs[1])}
+    return out
 
 
 def whole_command(overrides: list[str], repeats: int, long_s: float = 96.0,
@@ -393,19 +490,19 @@ def whole_command(overrides: list[str], repeats: int, long_s: float = 96.0,
     same way in the same repeats (each of its commands right after this tree's): the
     result gets its figures under ``"against"``."""
     roots = [ROOT] + ([Path(against).resolve()] if against else [])
-    envs = [dict(os.environ, PYTHONPATH=str(r) + (os.pathsep + os.environ["PYTHONPATH"]
-                                                  if os.environ.get("PYTHONPATH") else ""))
-            for r in roots]
+    envs = [command_env(r) for r in roots]
     tmp = Path(tempfile.mkdtemp(prefix="hc-bench-cmd-"))
     cases = {"startup": 0.1, "paper_24s": 24.0, "long": long_s}
     runs = [{k: [] for k in cases} for _ in roots]
     try:
-        for env in envs:  # the numba cache of each tree
-            _timed(_simulate_cmd(overrides, 0.1, tmp / "warm"), env, tmp)
-        for _ in range(repeats):
+        for j, env in enumerate(envs):  # the numba cache of each tree
+            _timed(_simulate_cmd(overrides, 0.1, tmp / f"warm-{j}"), env, tmp)
+        for i in range(repeats):
             for k, dur in cases.items():
-                for r, env in zip(runs, envs, strict=True):
-                    r[k].append(_timed(_simulate_cmd(overrides, dur, tmp / k), env, tmp))
+                for j, (r, env) in enumerate(zip(runs, envs, strict=True)):
+                    out = tmp / f"{k}-{j}-{i}"
+                    r[k].append(_timed(_simulate_cmd(overrides, dur, out), env, tmp))
+                    shutil.rmtree(out, ignore_errors=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     out = _command_figures(runs[0], long_s, repeats)
@@ -441,15 +538,14 @@ def cold_start(overrides: list[str]) -> dict:
                         ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
         shutil.copytree(ROOT / "models", pkg / "models",
                         ignore=shutil.ignore_patterns("__pycache__"))
-        env = dict(os.environ, PYTHONPATH=str(tmp / "src"))
+        env = command_env(tmp / "src")
         out = {}
         for label in ("cold", "warm"):
             out[f"{label}_startup_s"] = _timed(_simulate_cmd(overrides, 0.1, tmp / label), env,
                                                tmp)[0]
-        p = subprocess.run(_simulate_cmd(overrides, 0.1, tmp / "imports")[:1] +
-                           ["-X", "importtime"] + _simulate_cmd(overrides, 0.1,
-                                                                tmp / "imports")[1:],
-                           env=env, cwd=tmp, capture_output=True, text=True)
+        imports = [PY, "-X", "importtime", "-m", "hydrocascade"] + \
+            _simulate_cmd(overrides, 0.1, tmp / "imports")[len(command()):]
+        p = subprocess.run(imports, env=env, cwd=tmp, capture_output=True, text=True)
         tops = []
         for line in p.stderr.splitlines():
             parts_ = line.split("|")
@@ -563,6 +659,44 @@ def load_references(path: Path) -> dict | None:
 
 
 # ------------------------------------------------------------------------------ report
+def startup_figures(res: dict) -> dict | None:
+    """The start-up (:func:`startup`), or for results without one, the start-up case of the
+    whole-command repeats."""
+    if "startup" in res:
+        return res["startup"]
+    return res.get("whole_command", {}).get("startup")
+
+
+def startup_row(st: dict) -> str:
+    """The start-up line of the targets table."""
+    load = st.get("loadavg_before")
+    where = (f" ({st['repeats']} runs after a warm-up, load average {load[0]:.1f} before and "
+             f"{st['loadavg_after'][0]:.1f} after)" if load else "")
+    return (f"| start-up within 1.5 s (`--duration 0.1`, both logs, warm cache) | "
+            f"{st['wall_s']:.2f} s median, min {st['wall_min_s']:.2f}, max "
+            f"{st['wall_max_s']:.2f}{where} | {'yes' if st['wall_s'] <= 1.5 else '**no**'} |")
+
+
+def startup_text(st: dict) -> str:
+    """The start-up measurement as a paragraph (docs/performance.md, "Start-up")."""
+    out = (f"Measured {st['when']}, {st['machine']}, load average "
+           f"{st['loadavg_before'][0]:.2f} before and {st['loadavg_after'][0]:.2f} after: "
+           f"`{st['command']}`, a warm-up run, then {st['repeats']} runs: "
+           f"{st['wall_s']:.2f} s median, {st['wall_min_s']:.2f} s min, "
+           f"{st['wall_max_s']:.2f} s max (until the command exited); CPU "
+           f"{st['cpu_s']:.2f} s in the command")
+    if st.get("writer_cpu_s") is not None:
+        out += f" and {st['writer_cpu_s']:.2f} s in its log writer"
+    out += " (medians)."
+    if "against" in st:
+        a = st["against"]
+        out += (f" Before (the other checkout, interleaved): {a['wall_s']:.2f} s median, "
+                f"{a['wall_min_s']:.2f} s min, {a['wall_max_s']:.2f} s max; CPU "
+                f"{a['cpu_s']:.2f} s" + (f" and {a['writer_cpu_s']:.2f} s"
+                                         if a.get("writer_cpu_s") is not None else "") + ".")
+    return out
+
+
 def targets(res: dict) -> dict:
     r = res["ratios"]
     t = {"full_loop_vs_bare_mujoco": {"measured": r["b"], "target": "<= 1.3", "ok": r["b"] <= 1.3}}
@@ -571,9 +705,11 @@ def targets(res: dict) -> dict:
         t["real_time_factor_with_logs"] = {
             "measured": w["marginal_real_time_factor"], "target": ">= 50 (marginal, both logs)",
             "ok": w["marginal_real_time_factor"] >= 50}
-        st = w["startup"]["wall_s"]
-        t["startup"] = {"measured_s": st, "target": "<= 1.5 s (--duration 0.1, both logs, warm)",
-                        "ok": st <= 1.5}
+    st = startup_figures(res)
+    if st is not None:
+        t["startup"] = {"measured_s": st["wall_s"], "min_s": st["wall_min_s"],
+                        "target": "<= 1.5 s (--duration 0.1, both logs, warm)",
+                        "ok": st["wall_s"] <= 1.5}
     if "memory" in res:
         m = res["memory"]
         dm = (m["c_600s"]["rss_peak_mb"] + m["c_600s"]["log_process_rss_peak_mb"]) - \
@@ -625,7 +761,16 @@ def main(argv=None) -> int:
                    "timed in the same repeats, for a before/after comparison")
     p.add_argument("--reference", default=str(ROOT / "docs" / "convergence.json"),
                    help="convergence study JSON (its converged reference run)")
+    p.add_argument("--startup", action="store_true",
+                   help="only the start-up: `hydrocascade simulate --duration 0.1 --out DIR`, "
+                   "a warm-up run, then --startup-repeats runs (with --against, interleaved)")
+    p.add_argument("--startup-repeats", type=int, default=7)
     a = p.parse_args(argv)
+    if a.startup:
+        res = {"startup": startup(a.overrides, a.startup_repeats, against=a.against)}
+        Path(a.out).write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
+        print(startup_text(res["startup"]))
+        return 0
     cfg = _cfg(a.overrides)
     res = {"meta": {
         "when": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
@@ -688,6 +833,8 @@ def main(argv=None) -> int:
     res["parts"] = parts(_cfg(a.overrides, ["simulation.duration=6.0"]), a.repeats)
     print("  parts:", {k: round(v, 3) for k, v in res["parts"].items()}, flush=True)
     if not a.quick:
+        res["startup"] = startup(a.overrides, a.startup_repeats, against=a.against)
+        print("  start-up:", startup_text(res["startup"]), flush=True)
         res["whole_command"] = whole_command(a.overrides, a.repeats, against=a.against)
         print("  whole command:", {k: v for k, v in res["whole_command"].items()
                                    if not isinstance(v, dict)}, flush=True)
@@ -814,9 +961,9 @@ def targets_table(res: dict) -> str:
                    f"{w['marginal_real_time_factor']:.0f}x "
                    f"({1e3 * w['marginal_s_per_sim_s']:.1f} ms per simulated s) | "
                    f"{yes(t['real_time_factor_with_logs']['ok'])} |")
-        out.append(f"| start-up within 1.5 s (`--duration 0.1`, both logs, warm cache) | "
-                   f"{w['startup']['wall_s']:.2f} s [{w['startup']['wall_min_s']:.2f}-"
-                   f"{w['startup']['wall_max_s']:.2f}] | {yes(t['startup']['ok'])} |")
+    st = startup_figures(res)
+    if st is not None:
+        out.append(startup_row(st))
     if "memory" in res:
         mm = res["memory"]
 
@@ -869,8 +1016,22 @@ def write_doc(res: dict, path: Path, suffix: str = "") -> None:
     """Fill the tables of docs/performance.md (between its markers; ``suffix`` picks a
     second set, e.g. ``-500us``) from a result."""
     page = path.read_text(encoding="utf-8")
+    st = startup_figures(res)
+    if "cases" not in res:  # a start-up measurement alone (--startup)
+        page = _replace(page, "startup" + suffix, startup_text(st))
+        b, e = f"<!-- targets{suffix}:begin -->", f"<!-- targets{suffix}:end -->"
+        if b in page and e in page:
+            head, rest = page.split(b, 1)
+            table, tail = rest.split(e, 1)
+            lines = [startup_row(st) if ln.startswith("| start-up within") else ln
+                     for ln in table.split("\n")]
+            page = f"{head}{b}{chr(10).join(lines)}{e}{tail}"
+        path.write_text(page, encoding="utf-8")
+        return
     tables = {"figures": figures_table(res), "targets": targets_table(res),
               "parts": parts_table(res)}
+    if "startup" in res:
+        tables["startup"] = startup_text(st)
     if res.get("ivp", {}).get("runs"):
         tables["ivp"] = ivp_table(res)
     for name, body in tables.items():
