@@ -64,6 +64,10 @@ def background_logs_default() -> bool:
 KINDS = {"rerun": ("hydrocascade.recorders.rerun_log", "RerunRecorder")}
 #: the libraries of each kind: a process that has imported one does not fork its child
 _LIBRARIES = {"rerun": ("rerun", "hydrocascade.recorders.rerun_log")}
+#: what those libraries import on their first use, imported by the child with them, before
+#: the run's first request: pyarrow's first array from numpy imports numpy.ma (10-20 ms
+#: of the log's opening, which the simulating process waits for)
+_FIRST_USE = {"rerun": ("numpy.ma",)}
 
 _OPEN, _BLOCK, _CLOSE = 1, 2, 3  # requests
 _OK, _ERR, _ERR_WRITE = 0, 1, 2  # answers (_ERR_WRITE: a write failed, sent at once)
@@ -536,8 +540,11 @@ def _child_main(kind: str | None = None) -> None:
     os.dup2(2, 1)  # whatever a library prints goes to standard error
     import importlib
 
-    module, name = KINDS[kind or sys.argv[1]]
+    kind = kind or sys.argv[1]
+    module, name = KINDS[kind]
     recorder_class = getattr(importlib.import_module(module), name)  # its libraries, at once
+    for first in _FIRST_USE.get(kind, ()):
+        importlib.import_module(first)
 
     frames: queue.Queue = queue.Queue(maxsize=16)
 
