@@ -200,6 +200,11 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
                     (out / f).unlink()
             created.append(out / "config.toml")
             _write_atomic(out / "config.toml", to_toml(cfg))
+            if use_process:  # the log writer opens run.rrd while run.mcap is set up
+                from .recorders.process import ProcessRecorder
+                created.append(out / "run.rrd")
+                recorders.append(ProcessRecorder("rerun", out / "run.rrd"))
+                recorders[-1].request_open(info)
             if mcap and cfg.logging.mcap:
                 from .recorders.mcap_log import McapRecorder
                 created.append(out / "run.mcap")
@@ -207,12 +212,8 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
                 if background:
                     from .recorders.background import ThreadedRecorder
                     rec = ThreadedRecorder(rec, name="hydrocascade-mcap")
-                recorders.append(rec)
-            if use_process:
-                from .recorders.process import ProcessRecorder
-                created.append(out / "run.rrd")
-                recorders.append(ProcessRecorder("rerun", out / "run.rrd"))
-            elif rerun and cfg.logging.rerun:
+                recorders.insert(0, rec)  # run.mcap first, as in line
+            if rerun and cfg.logging.rerun and not use_process:
                 from .recorders.rerun_log import RerunRecorder
                 created.append(out / "run.rrd")
                 recorders.append(RerunRecorder(out / "run.rrd"))

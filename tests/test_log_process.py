@@ -91,6 +91,39 @@ def test_an_error_opening_is_raised_by_open(tmp_path):
     assert _content(tmp_path / "ok.rrd")
 
 
+def test_an_open_requested_ahead_is_answered_by_open_or_settled_by_close(tmp_path):
+    """request_open() returns at once (the child opens the file meanwhile); open() waits
+    for its answer and raises its error; close() without open() still finishes the file."""
+    from hydrocascade.recorders.process import ProcessRecorder, RecorderProcessError
+    from hydrocascade.recorders.rerun_log import RerunRecorder
+
+    info = synth.make_info()
+    blocks = synth.make_blocks(info, duration=0.2)
+    rec = ProcessRecorder("rerun", tmp_path / "ahead.rrd")
+    rec.request_open(info)
+    with pytest.raises(RuntimeError, match="already open"):
+        rec.request_open(info)
+    _write(rec, info, blocks)  # open() takes the answer of the request
+    _write(RerunRecorder(tmp_path / "here.rrd"), info, blocks)
+    here, ahead = _content(tmp_path / "here.rrd"), _content(tmp_path / "ahead.rrd")
+    assert {k: v for k, v in here.items() if k != ("/__properties", True)} == \
+        {k: v for k, v in ahead.items() if k != ("/__properties", True)}
+
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    bad = ProcessRecorder("rerun", blocker / "run.rrd")
+    bad.request_open(info)  # the error is the child's answer, raised by open()
+    with pytest.raises(RecorderProcessError, match="Error"):
+        bad.open(info)
+    bad.close("ok")
+
+    never = ProcessRecorder("rerun", tmp_path / "never.rrd")
+    never.request_open(info)
+    never.close("diverged", "no run after all")
+    status = " ".join(_content(tmp_path / "never.rrd").get(("/run/status", False), []))
+    assert "no run after all" in status, status
+
+
 def test_a_bad_block_is_refused_here(tmp_path):
     from hydrocascade.recorders.process import ProcessRecorder
 

@@ -16,7 +16,8 @@ changes is where the work is done:
 
 ``open`` and ``close`` wait for the child's answer, so an error opening or closing the
 log is raised here as it would be in-process (as :class:`RecorderProcessError`, with the
-child's message). An error while writing is raised by the next ``write`` (or by
+child's message); ``request_open`` sends the request ahead, and the ``open`` after it
+only waits for the answer (the child opens the file while this process goes on). An error while writing is raised by the next ``write`` (or by
 ``close``). The child sends nothing on its standard output but these answers (what a
 library prints goes to standard error), ignores SIGINT and SIGTERM (the simulating
 process stops the run and closes the log) and lives in a session of its own. If the
@@ -418,12 +419,16 @@ class ProcessRecorder:
         self.path = Path(path)
         self.options = options
         self._child: _Child | None = None
+        self._requested: tuple[_Child, RunInfo] | None = None  # open sent, not answered
         self._layout: list[tuple[str, str, int | None]] = []
         self._closed = False
         self._rows = 0
 
-    def open(self, info: RunInfo) -> None:
-        if self._child is not None or self._closed:
+    def request_open(self, info: RunInfo) -> None:
+        """Sends the request to open the log and returns at once: the child opens the file
+        while this process goes on; :meth:`open` then waits for its answer (and raises its
+        error). ``open`` alone does both."""
+        if self._child is not None or self._requested is not None or self._closed:
             raise RuntimeError(f"ProcessRecorder({self.kind}, {self.path}) is already open "
                                "or closed")
         options = dict(self.options)
@@ -434,6 +439,18 @@ class ProcessRecorder:
         child = _acquire(self.kind)
         try:
             child.send(_OPEN, [pickle.dumps((str(self.path), options, info))])
+        except BaseException:
+            self._drop(child)
+            raise
+        self._requested = (child, info)
+
+    def open(self, info: RunInfo) -> None:
+        """Opens the log (after :meth:`request_open`: waits for that request's answer)."""
+        if self._requested is None:
+            self.request_open(info)
+        child, info = self._requested
+        self._requested = None
+        try:
             kind, body = child.answer()
         except BaseException:
             self._drop(child)
@@ -490,6 +507,11 @@ class ProcessRecorder:
         """
         if self._closed:
             return
+        if self._requested is not None:  # an open requested, never awaited: its answer first
+            try:
+                self.open(self._requested[1])
+            except Exception:  # noqa: BLE001 - it did not open: nothing to close
+                pass
         self._closed = True
         child, self._child = self._child, None
         if child is None:
