@@ -17,9 +17,10 @@ changes is where the work is done:
 ``open`` and ``close`` wait for the child's answer, so an error opening or closing the
 log is raised here as it would be in-process (as :class:`RecorderProcessError`, with the
 child's message); ``request_open`` sends the request ahead, and the ``open`` after it
-only waits for the answer (the child opens the file while this process goes on). An error while writing is raised by the next ``write`` (or by
-``close``). The child sends nothing on its standard output but these answers (what a
-library prints goes to standard error), ignores SIGINT and SIGTERM (the simulating
+only waits for the answer (the child opens the file while this process goes on). An
+error while writing is raised by the next ``write`` (or by ``close``). The child sends
+nothing on its standard output but these answers (what a library prints goes to
+standard error), ignores SIGINT and SIGTERM (the simulating
 process stops the run and closes the log) and lives in a session of its own. If the
 simulating process dies, the child sees the pipe close, closes the log as interrupted
 and exits. A child serves one run at a time and then waits for the next one of the same
