@@ -13,7 +13,10 @@ be run in the loop (:class:`Controller`, :mod:`hydrocascade.controllers`, docs/c
 The cascade controller is one of them: a compiled kernel (:func:`cascade_kernel`, calling
 :func:`cascade_update`) that the loop calls inline, telemetry
 :data:`~hydrocascade.logfields.CASCADE_TELEMETRY` and a probe (:func:`cascade_probe`) that
-evaluates the Lyapunov function from the plant's true state at each log row.
+evaluates the Lyapunov function from the plant's true state at each log row. Its
+telemetry includes the stability monitor (:mod:`hydrocascade.stability`, docs/stability.md):
+alpha = lambda_min(N_2) at each sample, V's parts, dV/dt, D-bar and the residual set at
+each log row.
 
 The cascade controller (paper section 3), per sample of period T:
 
@@ -90,8 +93,18 @@ from .actuators import (
 )
 from .config import Config, ConfigError, GainsConfig, controller_model_config
 from .controllers.api import Compiled, Context, Measurement, Truth
-from .logfields import CASCADE_TELEMETRY, CascadeTel
+from .logfields import CASCADE_TELEMETRY, MONITOR_TELEMETRY, CascadeTel
 from .model import ArmModel, Dynamics, build_model
+from .stability import (
+    characteristic_weights,
+    disturbance_norm,
+    lyapunov_parts,
+    model_rate,
+    n2_alpha,
+    n2_matrix,
+    observer_rate,
+    rho_norm,
+)
 from .trajectory import Reference, reference_at_kernel
 
 
@@ -127,6 +140,17 @@ class Telemetry:
                         ("z_estimate", nc), ("lyapunov_V", 1)):
             view = getattr(self.buffer, name, None)
             setattr(self, name, view if view is not None else np.zeros(n))
+        # the stability monitor's fields (hydrocascade.stability): views of the buffer too,
+        # or (a variant that does not log them) one array of its own, consecutive as in
+        # the buffer
+        if all(getattr(self.buffer, f.name, None) is not None for f in MONITOR_TELEMETRY):
+            for f in MONITOR_TELEMETRY:
+                setattr(self, f.name, getattr(self.buffer, f.name))
+            self.monitor = _monitor_view(self.buffer)
+        else:
+            self.monitor = np.zeros(len(MONITOR_TELEMETRY))
+            for i, f in enumerate(MONITOR_TELEMETRY):
+                setattr(self, f.name, self.monitor[i:i + 1])
         self.inertia = np.zeros((nj, nj))
         # where each field of CASCADE_TELEMETRY starts in the logged buffer (-1: not logged)
         starts, n = {}, 0
@@ -186,27 +210,13 @@ def force_law(f_hd, fhd_rate, y, ydot, p_a, p_b, jbar_s0, K_P, cyl, deadzone_inv
 
 @jit
 def lyapunov_value(H, s0, e, z, z_hat, f_h, f_hd, K_P1, K_obs, sigma0):
-    """V of Eq. A11 with z~ = z - z_hat and f~ = f_h - f_hd (arrays over joints/cylinders)."""
-    n = s0.shape[0]
-    sHs = 0.0
-    for j in range(n):
-        w = 0.0
-        for i in range(n):
-            w += s0[i] * H[i, j]
-        sHs += w * s0[j]
-    ee = 0.0
-    for j in range(n):
-        ee += e[j] * e[j]
-    ff = 0.0
-    zz = 0.0
-    for i in range(f_h.shape[0]):
-        ft = f_h[i] - f_hd[i]
-        ff += ft * ft
-        zt = z[i] - z_hat[i]
-        zz += sigma0[i] * (zt * zt)
-    v = 0.5 * sHs + 0.5 * K_P1 * ee + 0.5 * ff
+    """V of Eq. A11 with z~ = z - z_hat and f~ = f_h - f_hd (arrays over joints/cylinders):
+    the sum of :func:`hydrocascade.stability.lyapunov_parts`,
+    (V_mechanical + V_force) + V_observer."""
+    mech, obs, force = lyapunov_parts(H, s0, e, z, z_hat, f_h, f_hd, K_P1, K_obs, sigma0)
+    v = mech + force
     if K_obs > 0.0:
-        v += 0.5 * zz / K_obs
+        v += obs
     return v
 
 
@@ -372,13 +382,37 @@ def tel_set(tel, field, i, value):
         tel.buf[a + i] = value
 
 
+# the stability monitor's telemetry, in the order of MONITOR_TELEMETRY (one view ``out``)
+(_M_MECH, _M_OBS, _M_FORCE, _M_MECH_S, _M_OBS_S, _M_FORCE_S, _M_RATE, _M_ALPHA, _M_D,
+ _M_RHO, _M_BOUND) = range(11)
+# its constants and the probe's state (``state``): the weights of the scaled parts
+# (1/V_mechanical_c, 1/V_observer_c, 1/V_force_c), then the last row: has one, t [s], V [J]
+_S_W_MECH, _S_W_OBS, _S_W_FORCE, _S_HAS_LAST, _S_T_LAST, _S_V_LAST = range(6)
+
+
+class MonitorRecord(NamedTuple):
+    """The stability monitor's part of the record (:mod:`hydrocascade.stability`): ``out``,
+    the view of its telemetry (the fields of
+    :data:`~hydrocascade.logfields.MONITOR_TELEMETRY`, consecutive in the telemetry
+    buffer); ``state`` (rows ``_S_*``); ``NW``: N_2 and a work matrix (2, 2 n_j + 2 n_c,
+    same); ``cw``: per-cylinder work rows sigma0, sigma1, A-hat or A~ (3, n_c). Four arrays,
+    so that the loop's call costs little more to dispatch."""
+
+    out: np.ndarray
+    state: np.ndarray
+    NW: np.ndarray
+    cw: np.ndarray
+
+
 class CascadeRecord(NamedTuple):
-    """Everything :func:`cascade_update` takes after the measurement."""
+    """Everything :func:`cascade_update` takes after the measurement, with the stability
+    monitor's record."""
 
     model: ModelRecord
     params: CascadeParams
     state: CascadeState
     tel: TelemetryRecord
+    monitor: MonitorRecord
 
 
 @jit_inline
@@ -584,36 +618,116 @@ def cascade_kernel(t, meas, rec, u):
         f_hd_out[r] = w[_W_FHD, r]
         f_hat_out[r] = f_hat[r]
         z_hat_out[r] = z_hat[r]
+    # the stability monitor: alpha = lambda_min(N_2) (Eq. A15, A22) at this sample, with
+    # A-hat(z hat, ydot) of Eq. 13 (0 without the observer)
+    mon = rec.monitor
+    cw = mon.cw
+    K_D, K_P1, Lam = gains.K_D, gains.K_P1, gains.Lambda
+    for r in range(nc):
+        s0_, s1_, _s2, fc, fs, vs, zba = direction_params(fric, pdep, r, w[_W_YDOT, r], p_a[r],
+                                                          p_b[r])
+        cw[0, r] = s0_
+        cw[1, r] = s1_
+        if compensate and fmode[r] >= FM_LUGRE:
+            cw[2, r] = observer_rate(z_hat[r], w[_W_YDOT, r], s0_, fc, fs, vs, zba, k_v)
+        else:
+            cw[2, r] = 0.0
+    n2_matrix(K_D, K_P1, Lam, K_P, K_obs, J, cw[0], cw[1], cw[2], mon.NW[0])
+    mon.out[_M_ALPHA] = n2_alpha(mon.NW[0], nj, nc, K_obs, mon.NW[1])
 
 
 class CascadeProbeRecord(NamedTuple):
-    """What :func:`cascade_probe` reads: the telemetry views, the gains, a work array
-    (rows e, s0, f_H)."""
+    """What :func:`cascade_probe` reads: the telemetry views, the controller's parameters
+    (gains, friction model), its J-bar (n_c, n_j, at the last sample), a work array (rows e,
+    s0, f_H) and the stability monitor's record."""
 
     tel: TelemetryRecord
-    gains: CascadeGains
+    params: CascadeParams
+    J: np.ndarray
     work: np.ndarray
+    monitor: MonitorRecord
 
 
 @jit
 def cascade_probe(t, truth, rec):
-    """At a log row: V of Eq. A11 (:func:`lyapunov_value`) from the plant's true state
-    (q, qdot, z, f_H, sigma0) and the controller's last sample (q_d, qdot_d, H, z hat,
-    f_Hd), into the telemetry ``lyapunov_V``; ``rec`` a :class:`CascadeProbeRecord`."""
+    """At a log row: V of Eq. A11 and its parts (:func:`lyapunov_value`,
+    :func:`hydrocascade.stability.lyapunov_parts`) from the plant's true state (q, qdot,
+    z, f_H, sigma0) and the controller's last sample (q_d, qdot_d, H, z hat, f_Hd), into
+    the telemetry ``lyapunov_V`` and the stability monitor's fields: the scaled parts,
+    dV/dt (backward difference to the last row), D-bar (Eq. A16, with A~ of Eq. A2 at the
+    true z and ydot, the controller's friction model and J-bar), ||rho|| and the
+    residual-set bound D-bar / alpha (-1 where alpha = 0); ``rec`` a
+    :class:`CascadeProbeRecord`."""
     tel = rec.tel
-    gains = rec.gains
+    gains = rec.params.gains
     w = rec.work
+    mon = rec.monitor
     nj = truth.q.shape[0]
     nc = truth.z.shape[0]
     Lam = gains.Lambda
+    K_obs = gains.K_obs
     for j in range(nj):
         e = truth.q[j] - tel.q_d[j]
         w[0, j] = e
         w[1, j] = (truth.qdot[j] - tel.qdot_d[j]) + Lam * e
     for i in range(nc):
         w[2, i] = truth.f_hydraulic[i]
-    tel.V[0] = lyapunov_value(tel.H, w[1, :nj], w[0, :nj], truth.z, tel.z_hat, w[2, :nc],
-                              tel.f_hd, gains.K_P1, gains.K_obs, truth.sigma0)
+    mech, obs, force = lyapunov_parts(tel.H, w[1, :nj], w[0, :nj], truth.z, tel.z_hat,
+                                      w[2, :nc], tel.f_hd, gains.K_P1, K_obs, truth.sigma0)
+    V = mech + force
+    if K_obs > 0.0:
+        V += obs
+    tel.V[0] = V
+    out = mon.out
+    st = mon.state
+    out[_M_MECH] = mech
+    out[_M_OBS] = obs
+    out[_M_FORCE] = force
+    out[_M_MECH_S] = mech * st[_S_W_MECH]
+    out[_M_OBS_S] = obs * st[_S_W_OBS]
+    out[_M_FORCE_S] = force * st[_S_W_FORCE]
+    if st[_S_HAS_LAST] > 0.0 and t > st[_S_T_LAST]:
+        out[_M_RATE] = (V - st[_S_V_LAST]) / (t - st[_S_T_LAST])
+    else:
+        out[_M_RATE] = 0.0
+    st[_S_HAS_LAST] = 1.0
+    st[_S_T_LAST] = t
+    st[_S_V_LAST] = V
+    # D (Eq. A16) with A~ = A(z, ydot) - A-hat(z hat, ydot) (Eq. A2) at the true state
+    p = rec.params
+    cw = mon.cw
+    for i in range(nc):
+        v = truth.ydot[i]
+        s0_, s1_, _s2, fc, fs, vs, zba = direction_params(p.fric, p.pdep, i, v, truth.p_a[i],
+                                                          truth.p_b[i])
+        cw[0, i] = s0_
+        cw[1, i] = s1_
+        if p.fmode[i] >= FM_LUGRE:
+            a_t = model_rate(truth.z[i], v, s0_, fc, fs, vs, zba)
+            if p.compensate:
+                a_t -= observer_rate(tel.z_hat[i], v, s0_, fc, fs, vs, zba, gains.k_v)
+            cw[2, i] = a_t
+        else:
+            cw[2, i] = 0.0
+    D = disturbance_norm(rec.J, cw[0], cw[1], cw[2], truth.z, K_obs)
+    out[_M_D] = D
+    out[_M_RHO] = rho_norm(w[1, :nj], w[0, :nj], truth.z, tel.z_hat, w[2, :nc], tel.f_hd,
+                           K_obs)
+    a = out[_M_ALPHA]
+    out[_M_BOUND] = D / a if a > 0.0 else -1.0
+
+
+def _monitor_view(buffer) -> np.ndarray:
+    """The view of a telemetry buffer's monitor fields (consecutive scalars, in the order of
+    :data:`~hydrocascade.logfields.MONITOR_TELEMETRY`)."""
+    flat = buffer.buffer
+    first = getattr(buffer, MONITOR_TELEMETRY[0].name)
+    start = (first.__array_interface__["data"][0] - flat.__array_interface__["data"][0]) // \
+        flat.itemsize
+    view = flat[start:start + len(MONITOR_TELEMETRY)]
+    for i, f in enumerate(MONITOR_TELEMETRY):  # the fields are where the view says
+        assert np.shares_memory(getattr(buffer, f.name), view[i:i + 1]), f.name
+    return view
 
 
 # --------------------------------------------------------------- controllers
@@ -704,12 +818,28 @@ class CascadeController:
                          self._u, self._work, self._theta),
             TelemetryRecord(tel.q_desired, tel.qdot_desired, tel.qddot_desired, tel.s0,
                             tel.f_hydraulic_desired, tel.f_friction_estimate, tel.z_estimate,
-                            tel.inertia, tel.lyapunov_V, tel.buffer.buffer, tel.at))
+                            tel.inertia, tel.lyapunov_V, tel.buffer.buffer, tel.at),
+            self._monitor_record(tel, g))
         #: the compiled form the loop calls inline (the probe with a record of its own:
         #: each array of a record costs at every call)
-        self.compiled = Compiled(cascade_kernel, self.record, cascade_probe,
-                                 CascadeProbeRecord(self.record.tel, self.record.params.gains,
-                                                    np.zeros((3, max(n, self.n_joints)))))
+        r = self.record
+        self.compiled = Compiled(cascade_kernel, r, cascade_probe,
+                                 CascadeProbeRecord(r.tel, r.params, r.model.J,
+                                                    np.zeros((3, max(n, self.n_joints))),
+                                                    r.monitor))
+
+    def _monitor_record(self, tel: Telemetry, g: GainsConfig) -> MonitorRecord:
+        """The stability monitor's record: the telemetry views, the scaled parts' weights
+        (:func:`hydrocascade.stability.characteristic_weights` at the reference's start
+        pose in the controller's own model) and work arrays."""
+        nj, nc = self.n_joints, self.n_cylinders
+        self.dyn.set_state(np.asarray(self.traj.evaluate(0.0)[0], dtype=float), np.zeros(nj))
+        weights = characteristic_weights(g, self.fric, self.dyn.inertia(), self.dyn.jbar())
+        m = 2 * nj + 2 * nc
+        self._monitor_state = np.zeros(6)
+        self._monitor_state[:3] = weights
+        return MonitorRecord(tel.monitor, self._monitor_state, np.zeros((2, m, m)),
+                             np.zeros((3, nc)))
 
     def gains_of(self, cfg: Config) -> GainsConfig:
         """The gains it runs with: ``controller.gains`` (a variant may fix some)."""
@@ -720,6 +850,7 @@ class CascadeController:
         self._f_hat[:] = 0.0
         self._theta[:] = self.theta0
         self._state[0] = 1
+        self._monitor_state[_S_HAS_LAST:] = 0.0
 
     def update(self, t: float, meas: Measurement) -> np.ndarray:
         """Eq. 14-18 at the measurement ``meas`` (see :func:`cascade_update`)."""
