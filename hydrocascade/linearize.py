@@ -525,7 +525,8 @@ def _controller_map(loop: HoldLoop, reg: Regime):
     base = loop.crec
     s = base.state
     st = CascadeState(np.zeros(1, dtype=s.first.dtype), s.z_hat.copy(), s.f_hat.copy(),
-                      s.f_hd_prev.copy(), s.rate.copy(), s.u.copy(), s.work.copy())
+                      s.f_hd_prev.copy(), s.rate.copy(), s.u.copy(), s.work.copy(),
+                      s.theta.copy())
     tel = TelemetryRecord(*(a.copy() for a in base.tel))
     rec = base._replace(params=base.params._replace(cyl=reg.ctrl_cyl, fric=reg.ctrl_fric),
                         state=st, tel=tel)

@@ -67,7 +67,7 @@ from .analysis import MetricsAccumulator
 from .config import Config, to_toml
 from .controllers import build_controller
 from .controllers.api import Measurement, Truth
-from .logfields import DEFAULT_TABLE, FieldTable
+from .logfields import DEFAULT_TABLE, FieldTable, fields_for
 from .model import ArmModel, Dynamics, build_model
 from .recorders.base import LogBlock, Recorder, RunInfo
 from .sensors import Sensors
@@ -776,35 +776,31 @@ class Stepper:
 
     def __init__(self, sim: Simulation):
         self.sim = sim
-        m, d, arm, n_j, n_c = sim.m, sim.d, sim.arm, sim.n_j, sim.n_c
+        m, n_j, n_c = sim.m, sim.n_j, sim.n_c
         self.n_samples = max(1, int(round(sim.cfg.simulation.duration * sim.cfg.controller.rate)))
         rows = -(-sim.ctrl_every // sim.log_every) + 1  # the rows of one period, and one more
-        self._buf = _LogBuffer(rows, n_j, n_c, m.nbody, m.nsite)
+        self._buf = b = _LogBuffer(rows, n_j, n_c, m.nbody, m.nsite, fields_for(()))
         self.u = np.zeros(n_c)
         self.q, self.qdot = np.zeros(n_j), np.zeros(n_j)
         self.y, self.ydot = np.zeros(n_c), np.zeros(n_c)
         self.meas = None
-        self.ref = np.zeros((4, n_j))  # the reference at the sample: q_d, its derivatives
         self.t = 0.0
         self.sample = 0
-        self._tel = (np.zeros(n_j), np.zeros(n_j), np.zeros(n_j))
-        mq, mqd, mpa, mpb = np.zeros(n_j), np.zeros(n_j), np.zeros(n_c), np.zeros(n_c)
         # one step past the last period: the kernel stops at that sample (mj_step1 done)
         self._clock = Clock(self.n_samples * sim.ctrl_every + 1, 0.0, float(sim.dt),
                             int(sim.ctrl_every), int(sim.log_every))
-        self._arm = ArmRecord(FNS, m._address, d._address, d.qpos, d.qvel, d.actuator_length,
-                              d.actuator_velocity, d.ctrl, d.xpos, d.xquat, d.site_xpos,
-                              arm.qpos_adr, arm.dof_adr, arm.actuator_ids, arm.l_min,
-                              np.zeros(n_c), np.zeros(n_c))
-        self._cmd = CommandRecord(self.u, mq, mqd, mpa, mpb)
+        self._arm = sim.arm_record()
+        self._meas = Measurement(np.zeros(n_j), np.zeros(n_j), np.zeros(n_c), np.zeros(n_c),
+                                 np.zeros(n_c), np.zeros(n_c))
+        self._cmd = CommandRecord(self.u, self._meas)
+        self._task = TaskRecord(np.asarray(sim.trajectory.kernel_params(), dtype=float),
+                                np.zeros((4, n_j)), float(sim.cfg.controller.gains.Lambda))
+        #: the reference at the sample: q_d and its derivatives (4, n_joints)
+        self.ref = self._task.ref
         self._plant = sim.actuators.record  # views of the plant's state
-        g = sim.cfg.controller.gains
-        tq, tqd, tqdd = self._tel
-        self._tel_rec = ControllerLog(tq, tqd, tqdd, np.zeros(n_c), np.zeros(n_c),
-                                      np.zeros(n_c), np.zeros((n_j, n_j)), float(g.Lambda),
-                                      float(g.K_P1), float(g.K_obs), False)
-        b = self._buf
-        self._log = LogRecord(b.data, b.time_ns, b.col, b.poses["body_xpos"],
+        self._tel = np.zeros(0)  # no controller: no telemetry
+        self._loop = loop_for(None)
+        self._log = LogRecord(b.data, b.time_ns, b.col, b.tel_col, b.poses["body_xpos"],
                               b.poses["body_xquat"], b.poses["site_xpos"])
         self._sensors = sim.sensors
         self._state = (0, PH_STEP1, 0.0)
@@ -842,9 +838,9 @@ class Stepper:
         k, phase, t = self._state
         try:
             while True:
-                code, k, phase, buf.rows, t = run_steps(
+                code, k, phase, buf.rows, t = self._loop(
                     k, phase, t, buf.rows, self._clock, self._arm, self._plant,
-                    self._cmd, None, self._tel_rec, self._log)
+                    self._cmd, self._task, None, None, None, self._tel, self._log)
                 self._state = (k, phase, t)
                 if abs(t - d.time) > 1e-6:  # MuJoCo's clock went its own way
                     raise Diverged(f"MuJoCo's clock reads {d.time!r} s at t = {t:.6f} s "
@@ -870,15 +866,13 @@ class Stepper:
         self.qdot[:] = d.qvel[arm.dof_adr]
         self.y[:] = d.actuator_length[arm.actuator_ids] - arm.l_min
         self.ydot[:] = d.actuator_velocity[arm.actuator_ids]
-        ref = sim.trajectory.evaluate(t, self.ref)
         if reason is not None:
             self.sample = self.n_samples  # nothing more to step
             return reason
-        self.meas = meas = self._sensors.measure(self.q, self.qdot, act.p_a, act.p_b)
-        c = self._cmd
-        c.mq[:], c.mqd[:], c.mpa[:], c.mpb[:] = meas.q, meas.qdot, meas.p_a, meas.p_b
-        tq, tqd, tqdd = self._tel
-        tq[:], tqd[:], tqdd[:] = ref[0], ref[1], ref[2]
+        self.meas = meas = self._sensors.measure(self.q, self.qdot, act.p_a, act.p_b,
+                                                 self.y, self.ydot)
+        for dst, src in zip(self._meas, meas, strict=True):
+            dst[:] = src
         return None
 
 

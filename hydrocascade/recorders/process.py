@@ -39,9 +39,6 @@ import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..logfields import TOPICS as _TOPICS
-from ..logfields import field_kind
-
 if TYPE_CHECKING:  # numpy and the recorder types are imported when a block is handled:
     import numpy as np  # prestart() runs before them, so the child starts sooner
 
@@ -76,12 +73,14 @@ class RecorderProcessError(RuntimeError):
 
 
 def _layout(info: RunInfo) -> list[tuple[str, str, int | None]]:
-    """(topic, field, width or None for scalars) of every field, in the order sent."""
+    """(topic, field, width or None for scalars) of every field of the run's table
+    (``info.fields``: the fixed fields and its controller's telemetry), in the order sent."""
     nj, nc = len(info.joint_names), len(info.cylinder_names)
+    table = info.fields
     out = []
-    for topic, fields in _TOPICS.items():
+    for topic, fields in table.topics.items():
         for name in fields:
-            kind = field_kind(name)
+            kind = table.field_kind(name)
             out.append((topic, name, None if kind == "scalar" else nj if kind == "joint"
                         else nc))
     return out
@@ -517,7 +516,7 @@ def _decode_block(body: bytes, layout) -> LogBlock:
     pos = _BLOCK_HEAD.size
     time_ns = np.frombuffer(body, dtype=np.int64, count=k, offset=pos)
     pos += 8 * k
-    topics: dict[str, dict[str, np.ndarray]] = {t: {} for t in _TOPICS}
+    topics: dict[str, dict[str, np.ndarray]] = {t: {} for t, _n, _w in layout}
     for topic, name, width in layout:
         n = k * (width or 1)
         arr = np.frombuffer(body, dtype=np.float64, count=n, offset=pos)
