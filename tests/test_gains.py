@@ -278,7 +278,9 @@ def test_errata_e19_units():
     J, v = 0.14693, 0.0135
     bounds, ratios = [], []
     for L in (1.0, 1e3):  # lengths in metres, then in millimetres (forces in N)
-        g = SimpleNamespace(K_obs=0.01, K_D=300.0 * L, k_v=1e4 / L)
+        # K_P1, Lambda, K_P do not enter the s0 / z~ block (values of the paper in SI)
+        g = SimpleNamespace(K_obs=0.01, K_D=300.0 * L, k_v=1e4 / L, K_P1=2000.0, Lambda=10.0,
+                            K_P=1e-5)
         s = SimpleNamespace(v_s=0.005 * L, sigma2=105.15 / L)
         n = _numbers(g, J * L, v * L, s, 0.5e6 / L, 127.2 / L, 110.0, 150.0)
         bounds.append(n["bound19"])
