@@ -47,6 +47,7 @@ import numpy as np
 from . import friction as fr
 from .config import Config, ConfigError, cylinder_sections, to_dict
 from .model import build_model
+from .stability import n2_matrix
 from .trajectory import make_trajectory
 
 #: pressures evaluated between the ends of the mean-pressure range (plus the floor points)
@@ -277,9 +278,11 @@ def _numbers(g, J: float, v: float, s, s0: float, s1: float, fc: float, fs: floa
     K_obs, K_D = g.K_obs, g.K_D
     gss = fc + (fs - fc) * math.exp(-(v / s.v_s) ** 2)
     a_max = s0 * (2.0 / math.pi * math.atan(g.k_v * v)) * v / gss
-    d11 = K_D + J * J * s1 * K_obs
-    off = 0.5 * J * s1 * a_max
-    d22 = s0 * a_max / K_obs if K_obs > 0 else math.inf
+    # the s0 / z~ block of N_2 (Eq. A15) from the one function that builds N_2
+    N = np.zeros((4, 4))
+    n2_matrix(K_D, g.K_P1, g.Lambda, g.K_P, K_obs, np.array([[J]]), np.array([s0]),
+              np.array([s1]), np.array([a_max]), N)
+    d11, off, d22 = float(N[0, 0]), float(N[0, 2]), float(N[2, 2])
     return {
         "bound19": 2.0 * s0 / (s1 * J) if s1 > 0 and J > 0 else math.inf,
         "a_max": a_max,
