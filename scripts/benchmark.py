@@ -530,7 +530,8 @@ def _command_figures(runs: dict, long_s: float, repeats: int) -> dict:
 def cold_start(overrides: list[str]) -> dict:
     """The whole ``hydrocascade simulate`` command with a cold numba cache: a copy of the
     package in a fresh directory (its own empty in-tree cache), then the same copy warm;
-    and the top-level imports of the simulating process (``-X importtime``)."""
+    and the top-level imports of the simulating process (``-X importtime``, with
+    ``--no-rerun``: the same imports here, none of the log writer's)."""
     tmp = Path(tempfile.mkdtemp(prefix="hc-bench-start-"))
     try:
         pkg = tmp / "src" / "hydrocascade"
@@ -543,8 +544,10 @@ def cold_start(overrides: list[str]) -> dict:
         for label in ("cold", "warm"):
             out[f"{label}_startup_s"] = _timed(_simulate_cmd(overrides, 0.1, tmp / label), env,
                                                tmp)[0]
+        # the simulating process's imports: without run.rrd, whose log writer (forked from
+        # the command) would print its own imports (rerun's) into the same listing
         imports = [PY, "-X", "importtime", "-m", "hydrocascade"] + \
-            _simulate_cmd(overrides, 0.1, tmp / "imports")[len(command()):]
+            _simulate_cmd(overrides, 0.1, tmp / "imports")[len(command()):] + ["--no-rerun"]
         p = subprocess.run(imports, env=env, cwd=tmp, capture_output=True, text=True)
         tops = []
         for line in p.stderr.splitlines():
