@@ -449,7 +449,7 @@ def startup(overrides: list[str], repeats: int = 7, against: Path | None = None)
     envs = [command_env(r) for r in roots]
     tmp = Path(tempfile.mkdtemp(prefix="hc-bench-startup-"))
     runs: list[list[dict]] = [[] for _ in roots]
-    load0 = os.getloadavg()
+    load0, when = os.getloadavg(), time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     try:
         for j, env in enumerate(envs):  # bytecode, the numba cache, the page cache
             _timed_full(_simulate_cmd(overrides, 0.1, tmp / f"warm-{j}"), env, tmp)
@@ -471,7 +471,7 @@ def startup(overrides: list[str], repeats: int = 7, against: Path | None = None)
 
     out = {"command": "hydrocascade simulate --duration 0.1 --out DIR" +
            "".join(f" --set {o}" for o in overrides),
-           "when": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+           "when": when,
            "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
            "repeats": repeats, "warm_up_runs": 1, "loadavg_before": load0,
            "loadavg_after": load1, **figures(runs[0])}
