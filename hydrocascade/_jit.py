@@ -10,14 +10,26 @@ function itself, so a kernel that calls kernels of other modules (the plant
 step calls friction and hydraulics; the compiled loop calls all of them) would
 keep running stale code after one of those modules changed. Every kernel of this
 package is therefore cached under one stamp: the SHA-256 of the sources of all
-kernel modules (:data:`KERNEL_MODULES` and any module of the package that
-uses ``@jit``). Editing any of them recompiles every kernel once.
+kernel modules (:data:`KERNEL_MODULES` and any module of the package or of its
+``controllers`` folder that uses ``@jit``). Editing any of them recompiles every kernel once. The cache goes
+where numba would put it: ``NUMBA_CACHE_DIR`` if set, else the package's
+``__pycache__`` if writable, else the user's cache directory.
+
+The first compile: with a cold cache (a fresh install, an edit of a kernel
+module, another numba or CPU) the first run compiles the kernels before its
+first step. The moment numba starts compiling the compiled loop (not when it
+loads it from the cache; numba's ``numba:compile`` event) one line on stderr
+says so, once per process (:data:`COMPILE_NOTICE`). :func:`warm_up` compiles (or loads) in this
+process what a run uses; :func:`hydrocascade.batch.process_pool` calls it before
+its workers start, so that they load the cache instead of each compiling the
+same kernels.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import sys
 
 try:  # pragma: no cover - exercised implicitly
     from numba import njit as _njit
@@ -31,59 +43,164 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 KERNEL_MODULES = ("_jit.py", "_mjc.py", "_loop.py", "actuators.py", "controller.py",
                   "friction.py", "hydraulics.py", "trajectory.py")
 
+#: what the first compile takes (one core): measured 18-20 s, on a 2-core machine, of the
+#: 25 s of a first ``hydrocascade experiment paper`` on a fresh install
+COMPILE_SECONDS = 20
+#: the kernel whose compile is the first run's wait: the compiled loop, which compiles every
+#: kernel it calls (a few small kernels called from Python compile in well under a second)
+NOTICE_KERNEL = f"{__name__.rsplit('.', 1)[0]}._loop.run_steps"
+#: the line on stderr when numba starts compiling :data:`NOTICE_KERNEL`
+COMPILE_NOTICE = (f"compiling hydrocascade's kernels once (about {COMPILE_SECONDS} s on a "
+                  "2-core machine; later runs start at once)")
+
+
+#: folders whose kernels share the package stamp: the package and its controllers
+KERNEL_DIRS = (_HERE, os.path.join(_HERE, "controllers"))
+
 
 def _kernel_sources_digest() -> bytes:
     h = hashlib.sha256()
-    names = set(KERNEL_MODULES)
-    for n in os.listdir(_HERE):
-        if n.endswith(".py") and n not in names:
-            try:
-                with open(os.path.join(_HERE, n), "rb") as f:
-                    if b"@jit" in f.read():
-                        names.add(n)
-            except OSError:
-                pass
-    for n in sorted(names):
-        h.update(n.encode())
+    names = {os.path.join(_HERE, n) for n in KERNEL_MODULES}
+    for folder in KERNEL_DIRS:
         try:
-            with open(os.path.join(_HERE, n), "rb") as f:
+            listing = os.listdir(folder)
+        except OSError:
+            continue
+        for n in listing:
+            path = os.path.join(folder, n)
+            if n.endswith(".py") and path not in names:
+                try:
+                    with open(path, "rb") as f:
+                        if b"@jit" in f.read():
+                            names.add(path)
+                except OSError:
+                    pass
+    for path in sorted(names):
+        h.update(os.path.relpath(path, _HERE).encode())
+        try:
+            with open(path, "rb") as f:
                 h.update(f.read())
         except OSError:
             h.update(b"<missing>")
     return h.digest()
 
 
-def _install_package_locator() -> None:
-    """Cache this package's kernels in its __pycache__ under the package-wide stamp."""
+def _install_package_locators() -> None:
+    """Cache this package's kernels under the package-wide stamp, wherever numba would.
+
+    numba tries its locators in order (``NUMBA_CACHE_DIR``, the source's
+    ``__pycache__``, the user-wide cache directory) and takes the first that
+    applies; each gets a package version here, in the same order, ahead of numba's.
+    """
     try:
         from numba.core import caching
     except ImportError:  # pragma: no cover
         return
-    base = getattr(caching, "InTreeCacheLocator", None) or getattr(
-        caching, "_InTreeCacheLocator", None)
     impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None)
-    if base is None or impl is None or not hasattr(impl, "_locator_classes"):
+    if impl is None or not hasattr(impl, "_locator_classes"):
         return  # pragma: no cover - a numba without these internals: per-file stamps
+    bases = [getattr(caching, n, None) for n in ("UserProvidedCacheLocator",
+                                                 "InTreeCacheLocator",
+                                                 "UserWideCacheLocator")]
+    if bases[1] is None:  # pragma: no cover - older numba
+        bases[1] = getattr(caching, "_InTreeCacheLocator", None)
+    bases = [b for b in bases if b is not None]
+    if not bases or any(getattr(c, "_hydrocascade", False) for c in impl._locator_classes):
+        return
 
     digest = _kernel_sources_digest()
 
-    class PackageCacheLocator(base):
-        @classmethod
-        def from_function(cls, py_func, py_file):
-            if os.path.dirname(os.path.abspath(py_file)) != _HERE:
-                return None
-            return super().from_function(py_func, py_file)
+    def package_locator(base):
+        class Locator(base):
+            _hydrocascade = True
 
-        def get_source_stamp(self):
-            return digest
+            @classmethod
+            def from_function(cls, py_func, py_file):
+                if os.path.dirname(os.path.abspath(py_file)) not in KERNEL_DIRS:
+                    return None
+                loc = super().from_function(py_func, py_file)
+                if loc is not None:  # a variant (:func:`variant`) adds the stamp of its callees
+                    loc._extra_stamp = getattr(py_func, "__hydrocascade_stamp__", b"")
+                return loc
 
-    if not any(getattr(c, "__name__", "") == "PackageCacheLocator"
-               for c in impl._locator_classes):
-        impl._locator_classes = [PackageCacheLocator, *impl._locator_classes]
+            def get_source_stamp(self):
+                extra = getattr(self, "_extra_stamp", b"")
+                return digest + extra if extra else digest
+
+        Locator.__name__ = Locator.__qualname__ = f"Package{base.__name__.lstrip('_')}"
+        return Locator
+
+    impl._locator_classes = [*map(package_locator, bases), *impl._locator_classes]
+
+
+def jit_enabled() -> bool:
+    """Whether kernels run compiled (numba importable and ``NUMBA_DISABLE_JIT`` unset)."""
+    if not HAVE_NUMBA:
+        return False
+    from numba.core import config
+
+    return not config.DISABLE_JIT
+
+
+def _install_compile_notice() -> None:
+    """Print :data:`COMPILE_NOTICE` when numba starts compiling :data:`NOTICE_KERNEL`."""
+    try:
+        from numba.core import event
+    except ImportError:  # pragma: no cover - numba without the event API: no notice
+        return
+
+    class CompileNotice(event.Listener):
+        said = False
+
+        def on_start(self, ev) -> None:
+            if CompileNotice.said:
+                return
+            fn = getattr((ev.data or {}).get("dispatcher"), "py_func", None)
+            if f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', '')}" \
+                    != NOTICE_KERNEL:
+                return
+            CompileNotice.said = True
+            try:
+                err = sys.stderr
+                # on a terminal, a line of its own even if a progress bar is being drawn
+                clear = "\r\x1b[2K" if err.isatty() else ""
+                err.write(f"{clear}{COMPILE_NOTICE}\n")
+                err.flush()
+            except (AttributeError, OSError, ValueError):  # no stderr, or closed
+                pass
+
+        def on_end(self, ev) -> None:
+            pass
+
+    event.register("numba:compile", CompileNotice())
+
+
+def _skip_blas_probe() -> None:
+    """numba's first compile or cache load imports its array registries, and one of them
+    (``numba.np.arraymath``) imports scipy.linalg, about 0.3 s, only to decide whether
+    ``np.correlate`` and ``np.convolve`` may call BLAS. No kernel of this package uses
+    them (nor any BLAS): the registry is imported here with that probe answered "no" (the
+    two fall back to numba's own loops). Everything else is unchanged: ``np.dot`` and
+    ``np.linalg`` in a kernel still find BLAS, and code that imports scipy gets it."""
+    import sys
+
+    key = "scipy.linalg.cython_blas"
+    if "numba.np.arraymath" in sys.modules or key in sys.modules:
+        return
+    sys.modules[key] = None  # "import scipy.linalg.cython_blas" fails at once
+    try:
+        import numba.np.arraymath  # noqa: F401
+    except ImportError:  # pragma: no cover - numba without this module: nothing to skip
+        pass
+    finally:
+        if key in sys.modules and sys.modules[key] is None:
+            del sys.modules[key]
 
 
 if HAVE_NUMBA:
-    _install_package_locator()
+    _install_package_locators()
+    _install_compile_notice()
+    _skip_blas_probe()
 
 
 def jit(fn):
@@ -91,3 +208,260 @@ def jit(fn):
     if not HAVE_NUMBA:
         return fn
     return _njit(cache=True, nogil=True, fastmath=False)(fn)
+
+
+def jit_inline(fn):
+    """As :func:`jit`, and inlined into its callers by numba (its body, not a call): for a
+    kernel that takes a large record, whose every array would otherwise be passed (and
+    reference-counted) at each call."""
+    if not HAVE_NUMBA:
+        return fn
+    return _njit(cache=True, nogil=True, fastmath=False, inline="always")(fn)
+
+
+# ------------------------------------------------------------- kernels as arguments
+# A compiled function passed to another compiled function as an argument (the loop calls
+# the controller's kernel this way) is typed by numba as ``types.Dispatcher(function)``,
+# whose name holds the function's address: the caller's cache entry never matches in a new
+# process, so the whole loop would be compiled again in every process (seconds). A
+# KernelType names the function by module, qualified name and a stamp of its source
+# instead, so the caller's cache entry is found again. Types are interned by name:
+# an entry read back from the cache index resolves to the live type of the same name.
+
+_KERNEL_TYPE = None
+
+
+def _kernel_type_class():
+    global _KERNEL_TYPE
+    if _KERNEL_TYPE is not None:
+        return _KERNEL_TYPE
+    from numba.core import types
+    from numba.core.datamodel import register_default
+    from numba.core.datamodel.models import OpaqueModel
+    from numba.core.extending import NativeValue, unbox
+
+    class KernelType(types.Dispatcher):
+        """A compiled kernel passed as an argument, typed by a stable name."""
+
+        def __init__(self, dispatcher, name: str):
+            if dispatcher is not None:
+                self._store_object(dispatcher)
+            else:  # read back from a cache index: resolves to the live type of this name
+                self._wr = lambda: None
+            types.Type.__init__(self, name)
+
+        @property
+        def key(self):
+            return self.name
+
+        def __eq__(self, other):
+            return type(self) is type(other) and self.name == other.name
+
+        def __hash__(self):
+            return hash((type(self).__name__, self.name))
+
+        def __reduce__(self):
+            return (_kernel_type_from_name, (self.name,))
+
+    register_default(KernelType)(OpaqueModel)
+
+    @unbox(KernelType)
+    def _unbox_kernel(typ, obj, c):
+        return NativeValue(obj)
+
+    _KERNEL_TYPE = KernelType
+    return KernelType
+
+
+def _kernel_type_from_name(name: str):
+    return _kernel_type_class()(None, name)
+
+
+class KernelArg:
+    """A compiled kernel to pass to another compiled function as an argument (callable
+    from Python as well). ``stamp``: what changes when its code does (a hash of its
+    sources), part of the name numba types it by."""
+
+    def __init__(self, dispatcher, stamp: str = ""):
+        self.dispatcher = dispatcher
+        f = dispatcher.py_func
+        name = f"kernel({f.__module__}.{f.__qualname__}@{stamp})" if stamp else \
+            f"kernel({f.__module__}.{f.__qualname__})"
+        typ = _kernel_type_class()(dispatcher, name)
+        if typ._wr() is None:  # an interned stub from a cache index: give it the function
+            typ._store_object(dispatcher)
+        self._numba_type_ = typ
+
+    def __call__(self, *args):
+        return self.dispatcher(*args)
+
+
+def kernel_arg(fn, stamp: str = ""):
+    """``fn`` (a compiled kernel) as an argument of another compiled function: a
+    :class:`KernelArg` when kernels are compiled, the plain function otherwise."""
+    if fn is None or not jit_enabled():
+        return fn
+    return KernelArg(fn, stamp)
+
+
+def is_compiled_kernel(fn) -> bool:
+    """Whether ``fn`` is a numba-compiled (nopython) function."""
+    return hasattr(fn, "py_func") and hasattr(fn, "compile")
+
+
+def variant(fn, tag: str, stamp: bytes = b""):
+    """A separately cached compilation of the kernel ``fn`` (a function of this package):
+    the same code under the name ``<name>__<tag>``, with its own cache index whose stamp
+    adds ``stamp`` to the package's. The loop has one per controller module outside the
+    package, so that a cache index never names types of a module another process has not
+    imported."""
+    import types as _pytypes
+
+    py = getattr(fn, "py_func", fn)
+    new = _pytypes.FunctionType(py.__code__, py.__globals__, py.__name__, py.__defaults__,
+                                py.__closure__)
+    new.__qualname__ = f"{py.__qualname__}__{tag}"
+    new.__doc__ = py.__doc__
+    new.__module__ = py.__module__
+    new.__hydrocascade_stamp__ = stamp
+    if not jit_enabled():
+        return new
+    return _njit(cache=True, nogil=True, fastmath=False)(new)
+
+
+def _kernel_shape(cfg) -> tuple:
+    """What decides which kernel signatures a run of ``cfg`` compiles.
+
+    A controller with a compiled form runs inside the compiled loop when the sensors are
+    ideal; a controller without one, or any sensor model, is called from Python at each
+    sample (a different loop signature, other kernels); each controller kind and each
+    trajectory kind has kernels of its own.
+    """
+    from .sensors import Sensors
+
+    ideal = Sensors(cfg.sensors, 1.0 / cfg.controller.rate, 1, 1).ideal
+    return (cfg.controller.kind, cfg.trajectory.kind, bool(ideal))
+
+
+def _run_kinds(configs, limit: int) -> dict:
+    """The first configuration of each distinct :func:`_kernel_shape`, at most ``limit``."""
+    from .config import Config
+
+    if isinstance(configs, Config):
+        configs = [configs]
+    kinds: dict = {}
+    for cfg in configs:
+        try:
+            key = _kernel_shape(cfg)
+        except Exception:  # noqa: BLE001 - a bad configuration: its own run says why
+            continue
+        kinds.setdefault(key, cfg)
+        if len(kinds) >= limit:
+            break
+    return kinds
+
+
+def _sources_digest() -> str:
+    """SHA-256 over every module of the package (subpackages too) that defines kernels."""
+    h = hashlib.sha256(_kernel_sources_digest())
+    for root, dirs, files in os.walk(_HERE):
+        dirs[:] = sorted(d for d in dirs if not d.startswith((".", "__")))
+        if root == _HERE:
+            continue
+        for n in sorted(files):
+            if n.endswith(".py"):
+                try:
+                    with open(os.path.join(root, n), "rb") as f:
+                        src = f.read()
+                except OSError:
+                    continue
+                if b"@jit" in src:
+                    h.update(os.path.relpath(os.path.join(root, n), _HERE).encode())
+                    h.update(src)
+    return h.hexdigest()
+
+
+def _marker(kind: tuple) -> str | None:
+    """The file that says a warm-up of ``kind`` compiled into the cache that runs load now.
+
+    It lives beside the compiled loop's cached index (wherever numba caches it) and is
+    named after everything that invalidates the cache: the kernels' sources, numba's
+    version, the CPU, and the kind of run. None if there is no such cache.
+    """
+    try:
+        import llvmlite.binding as ll
+        import numba
+
+        from ._loop import run_steps
+
+        path = run_steps.stats.cache_path
+        cpu = (os.environ.get("NUMBA_CPU_NAME") or ll.get_host_cpu_name(),
+               os.environ.get("NUMBA_CPU_FEATURES") or ll.get_host_cpu_features().flatten())
+        key = repr((_sources_digest(), numba.__version__, cpu, kind))
+    except Exception:  # noqa: BLE001 - no cache to find: warm up every time
+        return None
+    if not path:
+        return None
+    return os.path.join(path, f"hydrocascade-warm-{hashlib.sha256(key.encode()).hexdigest()[:20]}")
+
+
+def _is_warm(kind: tuple) -> bool:
+    import glob
+
+    m = _marker(kind)
+    return bool(m and os.path.isfile(m) and
+                glob.glob(os.path.join(glob.escape(os.path.dirname(m)), "_loop.run_steps-*.nbi")))
+
+
+def cold(configs, limit: int = 4) -> list:
+    """The configurations among ``configs`` (one per kind of run) that :func:`warm_up` would
+    compile for: those whose kinds have not been warmed up with this code, numba and CPU
+    (empty when the kernels run as plain Python)."""
+    if not jit_enabled():
+        return []
+    return [cfg for kind, cfg in _run_kinds(configs, limit).items() if not _is_warm(kind)]
+
+
+def warm_up(configs, limit: int = 4) -> int:
+    """Compile (or load from numba's cache) in this process every kernel the runs use.
+
+    ``configs``: a Config or an iterable of them. For each distinct kind of run among them
+    (at most ``limit``; :func:`cold`: not already warmed up), a short run: a few
+    milliseconds simulated, logged to a temporary MCAP file (its encoder is a kernel too);
+    then a marker beside the cache says so. Returns the number of warm-up runs (0 when
+    the kernels run as plain Python). Errors are left to the real runs, which report them.
+    """
+    if not jit_enabled():
+        return 0
+    import tempfile
+    from pathlib import Path
+
+    from .recorders.mcap_log import McapRecorder
+    from .sim import Simulation
+
+    n = 0
+    for kind, cfg in _run_kinds(configs, limit).items():
+        if _is_warm(kind):
+            continue
+        try:
+            sim = Simulation(cfg)
+            # two controller samples and two log rows at least: every kernel is called
+            sim.n_steps = min(sim.n_steps, max(2 * sim.ctrl_every, 2 * sim.log_every, 16))
+            with tempfile.TemporaryDirectory(prefix="hydrocascade-warm-") as d:
+                rec = McapRecorder(Path(d) / "warm.mcap")
+                rec.open(sim.run_info())
+                try:
+                    sim.run([rec], pipeline=False, block_size=2)
+                finally:
+                    rec.close("ok", None)
+        except Exception:  # noqa: BLE001 - the real run reports it
+            continue
+        n += 1
+        m = _marker(kind)
+        if m:
+            try:
+                with open(m, "w", encoding="utf-8") as f:
+                    f.write(f"{kind!r}\n")
+            except OSError:
+                pass
+    return n

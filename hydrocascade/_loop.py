@@ -4,16 +4,18 @@
 described in :mod:`hydrocascade.sim` does, calling MuJoCo's C functions directly
 (:mod:`hydrocascade._mjc`) and the project's own kernels for every equation:
 
-* ``mj_step1``; at a controller sample what the sensors see (:func:`sample_state`: the
-  joint velocities and chamber pressures at the step's time), the ideal measurement and
-  :func:`hydrocascade.controller.cascade_update` (or, for any other controller or
-  sensor model, a return to Python, which computes the command and resumes);
+* the disturbance into ``qfrc_applied``; ``mj_step1``; at a controller sample the
+  reference (logged as q_d ...), what the sensors see (:func:`sample_state`: the joint and
+  piston velocities and the chamber pressures at the step's time), then the ideal
+  measurement and the controller's compiled kernel (:class:`InlineController`, any
+  controller with a compiled form: the cascade among them), or, for a controller without
+  one or a sensor model, a return to Python, which computes the command and resumes;
 * the arm's response to the cylinder forces and the velocity-dependent forces at the
   step's time (:func:`arm_mobility`), :func:`hydrocascade.actuators.plant_step` (valve,
   pressures, friction) and ``ctrl = f_L``;
-* at a log sample one row of the columnar log (:func:`write_row`), then
-  :func:`hydrocascade.actuators.plant_commit`; when the block is full, a return to
-  Python (metrics, recorders, envelope, Ctrl-C), which resumes;
+* at a log sample the controller's probe (if it has one) and one row of the columnar log
+  (:func:`write_row`), then :func:`hydrocascade.actuators.plant_commit`; when the block is
+  full, a return to Python (metrics, recorders, envelope, Ctrl-C), which resumes;
 * ``mj_step2``.
 
 How the plant follows MuJoCo's step (``simulation.coupling``) is docs/timestep.md.
@@ -25,18 +27,23 @@ dt. (MuJoCo's own ``d.time`` adds dt at every step and drifts from k dt by round
 1e-9 s over 10^6 steps; the caller checks that the two stay together, which catches a
 reset of MuJoCo's state.)
 
-Where to resume is the ``phase`` (:data:`PH_STEP1`, :data:`PH_PLANT`, :data:`PH_STEP2`);
-the kernel returns ``(code, k, phase, rows, t)`` with ``code`` one of :data:`DONE`,
-:data:`BLOCK_FULL`, :data:`NEED_CONTROL`.
+The controller's kernels are arguments (:func:`hydrocascade._jit.kernel_arg`): the loop is
+compiled once per controller kernel, on first use, and cached on disk; a controller
+outside this package gets a loop of its own (:func:`loop_for`), cached under the stamp of
+its source. Where to resume is the ``phase`` (:data:`PH_STEP1`, :data:`PH_PLANT`,
+:data:`PH_STEP2`); the kernel returns ``(code, k, phase, rows, t)`` with ``code`` one of
+:data:`DONE`, :data:`BLOCK_FULL`, :data:`NEED_CONTROL`, :data:`BAD_COMMAND`.
 """
 
 from __future__ import annotations
 
+import hashlib
+import inspect
 from typing import NamedTuple
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import jit, kernel_arg, variant
 from ._mjc import (
     F_COMVEL,
     F_RNE,
@@ -62,11 +69,14 @@ from .actuators import (
     plant_step,
     plant_sync,
 )
-from .controller import cascade_update, lyapunov_value
+from .controllers.api import Measurement, Truth, finite_commands
 from .hydraulics import hydraulic_force
 from .logfields import Col
+from .trajectory import reference_at_kernel
 
-DONE, BLOCK_FULL, NEED_CONTROL = 0, 1, 2
+#: why :func:`run_steps` returned: the run is done, the log block is full, a controller
+#: sample needs Python, the controller's kernel wrote a non-finite command
+DONE, BLOCK_FULL, NEED_CONTROL, BAD_COMMAND = 0, 1, 2, 3
 PH_STEP1, PH_PLANT, PH_STEP2 = 0, 1, 2
 
 
@@ -84,10 +94,14 @@ class Clock(NamedTuple):
 class ArmRecord(NamedTuple):
     """The plant's MuJoCo model (struct addresses, :mod:`hydrocascade._mjc`), views of its
     MjData, the indices of the driven joints and cylinders, the strokes y, dy/dt [m,
-    m/s] the loop reads each step, the cylinders' moment arms (MuJoCo's sparse
-    ``actuator_moment``), ``qdot``: the driven joints' velocities at the step's time
-    [rad/s], what the sensors measure at a controller sample (:func:`sample_state`), and
-    MuJoCo's bias, applied and constraint generalised forces (:func:`arm_mobility`)."""
+    m/s] the loop reads each step, and the disturbance: ``qfrc`` (MjData's
+    ``qfrc_applied``) gets ``push`` [N m or N per joint] for push_t0 <= t < push_t1 [s]
+    (plus, with the second-order coupling, the correction of the velocity-dependent forces:
+    :func:`arm_mobility`). For the second-order coupling: the cylinders' moment arms
+    (MuJoCo's sparse ``actuator_moment``), ``qdot`` and ``ydot_s``: the driven joints' and
+    the pistons' velocities at the step's time [rad/s, m/s], what the sensors measure at a
+    controller sample (:func:`sample_state`), and MuJoCo's bias and constraint generalised
+    forces."""
 
     fns: np.ndarray
     m: int
@@ -106,84 +120,104 @@ class ArmRecord(NamedTuple):
     l_min: np.ndarray
     y: np.ndarray
     ydot: np.ndarray
+    qfrc: np.ndarray
+    push: np.ndarray
+    push_t0: float
+    push_t1: float
     moment: np.ndarray
     moment_rownnz: np.ndarray
     moment_rowadr: np.ndarray
     moment_colind: np.ndarray
     qdot: np.ndarray
+    ydot_s: np.ndarray
     qfrc_bias: np.ndarray
-    qfrc_applied: np.ndarray
     qfrc_constraint: np.ndarray
 
 
 class CommandRecord(NamedTuple):
     """The controller's output ``u`` [V] (held between samples) and the measurement it
-    was computed from (q, qdot per joint; p_a, p_b per cylinder)."""
+    was computed from (:class:`~hydrocascade.controllers.api.Measurement`)."""
 
     u: np.ndarray
-    mq: np.ndarray
-    mqd: np.ndarray
-    mpa: np.ndarray
-    mpb: np.ndarray
+    meas: Measurement
 
 
-class ControllerLog(NamedTuple):
-    """What the log shows of the controller at its last sample: the reference, the
-    cascade's f_Hd, f_f hat, z hat and H (zeros for other controllers), and what the
-    Lyapunov function V (Eq. A11) needs."""
+class TaskRecord(NamedTuple):
+    """What the log measures the arm against: the reference's kernel parameters
+    (:func:`hydrocascade.trajectory.reference_at`), the reference at the last controller
+    sample (4, n_joints: q_d, qdot_d, qddot_d, qdddot_d) and lambda [1/s] of the logged
+    s0 = qdot - qdot_d + lambda (q - q_d)."""
 
-    q_d: np.ndarray
-    qdot_d: np.ndarray
-    qddot_d: np.ndarray
-    f_hd: np.ndarray
-    f_hat: np.ndarray
-    z_hat: np.ndarray
-    H: np.ndarray
+    traj: np.ndarray
+    ref: np.ndarray
     Lam: float
-    K_P1: float
-    K_obs: float
-    is_cascade: bool
+
+
+class InlineController(NamedTuple):
+    """A controller's compiled form as the loop calls it, besides its two kernels (passed
+    on their own: an argument that numba cannot fingerprint is typed in Python at every
+    call, and this record holds the controller's): its record ``rec``, the
+    :class:`~hydrocascade.controllers.api.Truth` record the loop fills for the probe,
+    whether ``update(t, meas, rec, u)`` runs ``inline`` at each sample (ideal sensors;
+    otherwise the sample returns to Python) and whether it has a probe
+    (``probe(t, truth, probe_rec)`` at each log row, ``probe_rec`` the record it reads)."""
+
+    rec: object
+    probe_rec: object
+    truth: Truth
+    inline: bool
+    has_probe: bool
 
 
 class LogRecord(NamedTuple):
     """The block of log rows being filled: ``rows`` (size, columns) with ``col[Col.X]`` the
-    first column of field X (:mod:`hydrocascade.logfields`), their times [ns], and the
-    poses of every body and site for the 3D views."""
+    first column of fixed field X and ``tel_col`` the first of the controller's telemetry
+    (:meth:`hydrocascade.logfields.FieldTable.layout`), their times [ns], and the poses of
+    every body and site for the 3D views."""
 
     rows: np.ndarray
     time_ns: np.ndarray
     col: np.ndarray
+    tel_col: int
     body_xpos: np.ndarray
     body_xquat: np.ndarray
     site_pos: np.ndarray
 
 
 @jit
-def write_row(r, t, log, arm, plant, cmd, tel):
-    """Row r of the log: the state at t, the forces the step from t applies
-    (:mod:`hydrocascade.logfields` says what each field is)."""
+def no_probe(t, truth, rec):
+    """The probe of a controller without one (does nothing)."""
+    return
+
+
+@jit
+def write_row(r, t, log, arm, plant, cmd, task, tel):
+    """Row r of the log: the state at t, the forces the step from t applies, the
+    controller's telemetry ``tel`` (its flat buffer) (:mod:`hydrocascade.logfields` says
+    what each field is)."""
     col = log.col
     log.time_ns[r] = np.int64(np.rint(t * 1e9))
     row = log.rows[r]
     qpos, qvel, qadr, vadr = arm.qpos, arm.qvel, arm.qadr, arm.vadr
     y, ydot = arm.y, arm.ydot
     cyl, out = plant.cyl, plant.out
+    meas, ref, Lam = cmd.meas, task.ref, task.Lam
     nj = qadr.shape[0]
     nc = y.shape[0]
     for j in range(nj):
         q = qpos[qadr[j]]
         qd = qvel[vadr[j]]
-        e = q - tel.q_d[j]
+        e = q - ref[0, j]
         row[col[Col.q] + j] = q
         row[col[Col.qdot] + j] = qd
-        row[col[Col.q_desired] + j] = tel.q_d[j]
-        row[col[Col.qdot_desired] + j] = tel.qdot_d[j]
-        row[col[Col.qddot_desired] + j] = tel.qddot_d[j]
+        row[col[Col.q_desired] + j] = ref[0, j]
+        row[col[Col.qdot_desired] + j] = ref[1, j]
+        row[col[Col.qddot_desired] + j] = ref[2, j]
         row[col[Col.q_error] + j] = e
-        row[col[Col.qdot_error] + j] = qd - tel.qdot_d[j]
-        row[col[Col.s0] + j] = (qd - tel.qdot_d[j]) + tel.Lam * e
-        row[col[Col.measured_q] + j] = cmd.mq[j]
-        row[col[Col.measured_qdot] + j] = cmd.mqd[j]
+        row[col[Col.qdot_error] + j] = qd - ref[1, j]
+        row[col[Col.s0] + j] = (qd - ref[1, j]) + Lam * e
+        row[col[Col.measured_q] + j] = meas.q[j]
+        row[col[Col.measured_qdot] + j] = meas.qdot[j]
     for i in range(nc):
         row[col[Col.y] + i] = y[i]
         row[col[Col.ydot] + i] = ydot[i]
@@ -196,21 +230,42 @@ def write_row(r, t, log, arm, plant, cmd, tel):
         row[col[Col.valve_command] + i] = cmd.u[i]
         row[col[Col.spool] + i] = plant.u_s[i]
         row[col[Col.opening] + i] = out[i, OUT_X]
-        row[col[Col.f_hydraulic_desired] + i] = tel.f_hd[i]
-        row[col[Col.f_friction_estimate] + i] = tel.f_hat[i]
-        row[col[Col.z_estimate] + i] = tel.z_hat[i]
-        row[col[Col.measured_p_a] + i] = cmd.mpa[i]
-        row[col[Col.measured_p_b] + i] = cmd.mpb[i]
-    if tel.is_cascade:
-        c_s0, c_e, c_fh = col[Col.s0], col[Col.q_error], col[Col.f_hydraulic]
-        row[col[Col.lyapunov_V]] = lyapunov_value(
-            tel.H, row[c_s0:c_s0 + nj], row[c_e:c_e + nj], plant.z, tel.z_hat,
-            row[c_fh:c_fh + nc], tel.f_hd, tel.K_P1, tel.K_obs, plant.fric[0, :, S0])
-    else:
-        row[col[Col.lyapunov_V]] = 0.0
-    log.body_xpos[r] = arm.xpos
-    log.body_xquat[r] = arm.xquat
-    log.site_pos[r] = arm.site_xpos
+        row[col[Col.measured_p_a] + i] = meas.p_a[i]
+        row[col[Col.measured_p_b] + i] = meas.p_b[i]
+    c0 = log.tel_col
+    for i in range(tel.shape[0]):
+        row[c0 + i] = tel[i]
+    # element by element: a whole-array assignment costs numba seconds of shape checks to
+    # compile (and the same at run time)
+    bx, bq, sp = log.body_xpos, log.body_xquat, log.site_pos
+    for b in range(arm.xpos.shape[0]):
+        for k in range(3):
+            bx[r, b, k] = arm.xpos[b, k]
+        for k in range(4):
+            bq[r, b, k] = arm.xquat[b, k]
+    for s in range(arm.site_xpos.shape[0]):
+        for k in range(3):
+            sp[r, s, k] = arm.site_xpos[s, k]
+
+
+@jit
+def fill_truth(truth, arm, plant):
+    """The plant's true state at this step into ``truth`` (for a controller's probe)."""
+    qpos, qvel, qadr, vadr = arm.qpos, arm.qvel, arm.qadr, arm.vadr
+    cyl, out = plant.cyl, plant.out
+    for j in range(qadr.shape[0]):
+        truth.q[j] = qpos[qadr[j]]
+        truth.qdot[j] = qvel[vadr[j]]
+    for i in range(arm.y.shape[0]):
+        truth.y[i] = arm.y[i]
+        truth.ydot[i] = arm.ydot[i]
+        truth.p_a[i] = plant.p_a[i]
+        truth.p_b[i] = plant.p_b[i]
+        truth.z[i] = plant.z[i]
+        truth.f_hydraulic[i] = hydraulic_force(plant.p_a[i], plant.p_b[i], cyl[i, A_A],
+                                               cyl[i, A_B])
+        truth.f_friction[i] = out[i, OUT_FF]
+        truth.sigma0[i] = plant.fric[0, i, S0]
 
 
 @jit
@@ -223,7 +278,8 @@ def arm_mobility(arm, plant, dt):
     matrix (``mj_solveM``). And the velocity-dependent forces at the step's time: MuJoCo
     evaluates C(q, qdot) qdot with ``qvel``, the mean velocity over the last step (half a
     step old); the step needs them at the velocity at t_k (:func:`joint_velocity`), so the
-    difference goes into ``qfrc_applied`` (zero for one hinge, where C vanishes).
+    difference is added to ``qfrc_applied`` (which holds the disturbance, set before
+    ``mj_step1``; nothing is added for one hinge, where C vanishes).
     """
     if plant.coupling != COUPLING_SECOND:
         return
@@ -258,8 +314,6 @@ def arm_mobility(arm, plant, dt):
     # the first step (qvel is the velocity at t_0), and one degree of freedom (a constant
     # inertia: no velocity-dependent force) need no correction
     if plant.hist[0, H_STEPS] == 0.0 or touched > 0.0 or nv == 1:
-        for v in range(nv):
-            arm.qfrc_applied[v] = 0.0
         return
     qvel, qw = arm.qvel, plant.qwork
     joint_velocity(arm, plant, dt, qw[0])
@@ -272,7 +326,7 @@ def arm_mobility(arm, plant, dt):
         qvel[v] = qw[1, v]
     call_md(arm.fns[F_COMVEL], arm.m, arm.d)
     for v in range(nv):
-        arm.qfrc_applied[v] = arm.qfrc_bias[v] - qw[2, v]
+        arm.qfrc[v] += arm.qfrc_bias[v] - qw[2, v]
 
 
 @jit
@@ -304,44 +358,59 @@ def joint_velocity(arm, plant, dt, out):
 @jit
 def sample_state(arm, plant, dt):
     """What the sensors measure at a controller sample, after ``mj_step1``: the driven
-    joints' velocities at the step's time into ``arm.qdot``, and (second-order coupling)
-    the plant's chamber pressures brought to the strokes MuJoCo reached.
+    joints' velocities at the step's time into ``arm.qdot``, the pistons' into
+    ``arm.ydot_s`` and (second-order coupling) the plant's chamber pressures brought to
+    the strokes MuJoCo reached.
 
-    The second-order coupling measures the velocity at t_k (:func:`joint_velocity`); the
-    first-order coupling measures ``qvel`` as it is (the mean over the last step).
+    The second-order coupling measures the velocity at t_k (:func:`joint_velocity`; the
+    pistons' J-bar times it); the first-order coupling measures ``qvel`` and
+    ``actuator_velocity`` as they are (the mean over the last step).
     """
-    qvel, vadr, qdot = arm.qvel, arm.vadr, arm.qdot
+    qvel, vadr, qdot, ids, ydot_s = arm.qvel, arm.vadr, arm.qdot, arm.ids, arm.ydot_s
     nj = vadr.shape[0]
+    nc = ids.shape[0]
     if plant.coupling != COUPLING_SECOND or plant.qv.shape[0] == 0:
         for j in range(nj):
             qdot[j] = qvel[vadr[j]]
+        for i in range(nc):
+            ydot_s[i] = arm.act_vel[ids[i]]
         return
     y = arm.y
-    for i in range(y.shape[0]):
-        y[i] = arm.act_len[arm.ids[i]] - arm.l_min[i]
+    for i in range(nc):
+        y[i] = arm.act_len[ids[i]] - arm.l_min[i]
     plant_sync(y, plant)
     qw = plant.qwork
     joint_velocity(arm, plant, dt, qw[0])
     for j in range(nj):
         qdot[j] = qw[0, vadr[j]]
+    moment, rownnz, rowadr, colind = (arm.moment, arm.moment_rownnz, arm.moment_rowadr,
+                                      arm.moment_colind)
+    for i in range(nc):
+        a = ids[i]
+        acc = 0.0
+        for q in range(rowadr[a], rowadr[a] + rownnz[a]):
+            acc += moment[q] * qw[0, colind[q]]
+        ydot_s[i] = acc
 
 
 @jit
-def run_steps(k, phase, t, r, clock, arm, plant, cmd, ctrl_args, tel, log):
-    """Advance from step k (at ``phase``) until the run ends, the block is full or, when
-    ``ctrl_args`` is None, a controller sample needs Python. Returns (code, k, phase, r, t);
-    t = t0 + k dt is the time of step k (pass it back in), r the next row of the block.
+def run_steps(k, phase, t, r, clock, arm, plant, cmd, task, update, probe, ctrl, tel, log):
+    """Advance from step k (at ``phase``) until the run ends, the block is full, a
+    controller sample needs Python (``ctrl`` None, or not inline) or the controller's
+    kernel wrote a non-finite command. Returns (code, k, phase, r, t); t = t0 + k dt is the
+    time of step k (pass it back in), r the next row of the block.
 
     ``clock`` a :class:`Clock`; ``arm`` an :class:`ArmRecord`; ``plant`` the
     :class:`~hydrocascade.actuators.PlantRecord`; ``cmd`` a :class:`CommandRecord`;
-    ``ctrl_args`` the :class:`~hydrocascade.controller.CascadeRecord` of an inline cascade
-    controller (whose command array is ``cmd.u``) or None; ``tel`` a
-    :class:`ControllerLog`; ``log`` a :class:`LogRecord`.
+    ``task`` a :class:`TaskRecord`; ``update``, ``probe`` the controller's kernels
+    (:func:`kernel_args`) and ``ctrl`` its :class:`InlineController`, or all three None;
+    ``tel`` the controller's telemetry buffer (float64, logged with every row); ``log`` a
+    :class:`LogRecord`.
     """
     n_steps, t0, dt, ctrl_every, log_every = clock
-    qpos, qvel, act_len, act_vel, ctrl = arm.qpos, arm.qvel, arm.act_len, arm.act_vel, arm.ctrl
-    qadr, ids, l_min, y, ydot = arm.qadr, arm.ids, arm.l_min, arm.y, arm.ydot
-    u, mq, mqd, mpa, mpb = cmd
+    qpos, qvel, act_len, act_vel, ctrl_f = arm.qpos, arm.qvel, arm.act_len, arm.act_vel, arm.ctrl
+    qadr, vadr, ids, l_min, y, ydot = arm.qadr, arm.vadr, arm.ids, arm.l_min, arm.y, arm.ydot
+    u, meas = cmd
     out = plant.out
     size = log.rows.shape[0]
     nj = qadr.shape[0]
@@ -350,18 +419,31 @@ def run_steps(k, phase, t, r, clock, arm, plant, cmd, ctrl_args, tel, log):
         if phase == PH_STEP1:
             if k >= n_steps:
                 return DONE, k, phase, r, t
+            on = arm.push_t0 <= t < arm.push_t1
+            for v in range(arm.qfrc.shape[0]):  # the disturbance (zero without one)
+                arm.qfrc[v] = 0.0
+            if on:
+                for j in range(nj):
+                    arm.qfrc[vadr[j]] = arm.push[j]
             call_md(arm.fns[F_STEP1], arm.m, arm.d)
             if k % ctrl_every == 0:
+                reference_at_kernel(t, task.traj, task.ref)
                 sample_state(arm, plant, dt)
-                if ctrl_args is None:
+                if ctrl is None:
+                    return NEED_CONTROL, k, PH_PLANT, r, t
+                if not ctrl.inline:
                     return NEED_CONTROL, k, PH_PLANT, r, t
                 for j in range(nj):  # ideal sensors
-                    mq[j] = qpos[qadr[j]]
-                    mqd[j] = arm.qdot[j]
+                    meas.q[j] = qpos[qadr[j]]
+                    meas.qdot[j] = arm.qdot[j]
                 for i in range(nc):
-                    mpa[i] = plant.p_a[i]
-                    mpb[i] = plant.p_b[i]
-                cascade_update(t, mq, mqd, mpa, mpb, ctrl_args)
+                    meas.p_a[i] = plant.p_a[i]
+                    meas.p_b[i] = plant.p_b[i]
+                    meas.y[i] = act_len[ids[i]] - l_min[i]
+                    meas.ydot[i] = arm.ydot_s[i]
+                update(t, meas, ctrl.rec, u)
+                if not finite_commands(u):
+                    return BAD_COMMAND, k, PH_PLANT, r, t
             phase = PH_PLANT
         if phase == PH_PLANT:
             for i in range(nc):
@@ -372,11 +454,15 @@ def run_steps(k, phase, t, r, clock, arm, plant, cmd, ctrl_args, tel, log):
             for v in range(plant.qv.shape[0]):
                 plant.qv[v] = qvel[v]
             for i in range(nc):
-                ctrl[ids[i]] = out[i, OUT_FL]
+                ctrl_f[ids[i]] = out[i, OUT_FL]
             phase = PH_STEP2
             logged = k % log_every == 0
             if logged:
-                write_row(r, t, log, arm, plant, cmd, tel)
+                if ctrl is not None:
+                    if ctrl.has_probe:
+                        fill_truth(ctrl.truth, arm, plant)
+                        probe(t, ctrl.truth, ctrl.probe_rec)
+                write_row(r, t, log, arm, plant, cmd, task, tel)
                 r += 1
             plant_commit(plant)
             if logged and r >= size:
@@ -385,3 +471,61 @@ def run_steps(k, phase, t, r, clock, arm, plant, cmd, ctrl_args, tel, log):
         k += 1
         t = t0 + k * dt
         phase = PH_STEP1
+
+
+# ------------------------------------------------------- the loop for a controller
+_PACKAGE = __name__.rsplit(".", 1)[0]
+_VARIANTS: dict[tuple[str, bytes], object] = {}
+
+
+def _module_of(fn) -> str:
+    return getattr(getattr(fn, "py_func", fn), "__module__", "") or ""
+
+
+def source_stamp(*fns) -> str:
+    """SHA-256 (16 hex digits) of the source files of the kernels ``fns`` (what changes when
+    a controller's kernel is edited)."""
+    h = hashlib.sha256()
+    for fn in fns:
+        if fn is None:
+            continue
+        py = getattr(fn, "py_func", fn)
+        try:
+            path = inspect.getsourcefile(py)
+            with open(path, "rb") as f:
+                h.update(f.read())
+        except (OSError, TypeError):
+            h.update(py.__code__.co_code)
+    return h.hexdigest()[:16]
+
+
+def in_package(fn) -> bool:
+    """Whether a kernel belongs to this package (its loop shares the package's cache)."""
+    mod = _module_of(fn)
+    return mod == _PACKAGE or mod.startswith(_PACKAGE + ".")
+
+
+def kernel_args(update, probe) -> tuple:
+    """A compiled controller's kernels as arguments of the loop (``probe`` None: one that
+    does nothing), typed by name and, outside this package, the stamp of their sources."""
+    stamp = "" if in_package(update) and (probe is None or in_package(probe)) else \
+        source_stamp(update, probe)
+    return (kernel_arg(update, stamp),
+            kernel_arg(probe if probe is not None else no_probe, stamp))
+
+
+def loop_for(update) -> object:
+    """The compiled loop for a controller whose kernel is ``update`` (None: a controller
+    without a compiled form): :func:`run_steps` for this package's controllers, a variant
+    of it with a cache of its own for each controller module outside (compiled on first
+    use, then read from the cache)."""
+    if update is None or in_package(update):
+        return run_steps
+    mod = _module_of(update)
+    stamp = source_stamp(update).encode()
+    key = (mod, stamp)
+    fn = _VARIANTS.get(key)
+    if fn is None:
+        tag = hashlib.sha256(mod.encode()).hexdigest()[:10]
+        fn = _VARIANTS[key] = variant(run_steps, tag, stamp)
+    return fn

@@ -9,14 +9,21 @@ agree by construction. Metrics (SI units):
   ``.max_abs_error``; ``steady_state_error``: mean of q - q_d over the last second of each
   hold (hold, rest);
 * ``cylinders.<name>``: peak and lowest chamber pressures, valve saturation time,
-  dead-zone dwell time (spool inside the overlap, opening 0), RMS and max of the friction
-  estimate error f_f hat - f_f;
-* ``lyapunov``: max, final, and mean over the last second of V (Eq. A11).
+  dead-zone dwell time (spool inside the overlap, opening 0), and, for a controller that
+  logs ``f_friction_estimate``, RMS and max of the friction estimate error f_f hat - f_f;
+* ``lyapunov`` (a controller that logs ``lyapunov_V``, the cascade): max, final, and mean
+  over the last second of V (Eq. A11).
 
 ``joints.<name>.reference_span`` is the distance the reference covers (max q_d - min q_d).
 :func:`run_warnings` turns metrics and event counts into the run's physical findings
 (``warnings`` in ``summary.json``): a run can end "ok" and still not be a run of a
 working rig. :data:`SUMMARY_UNITS` is the unit of every metric and event by its name.
+
+Statistics of a whole run, from its kept history, that a study adds to each row
+(``hydrocascade sweep``, docs/studies.md): :func:`hold_friction_stats` (the friction
+estimate over each hold, ``ffhat.*``), :func:`residual_stats` (the residual set over the
+last second, ``residual.*``) and :func:`gain_stats` (the gain conditions of the run's
+configuration, ``gains.*``); :class:`HistoryRecorder` keeps just the fields they read.
 """
 
 from __future__ import annotations
@@ -80,6 +87,7 @@ class MetricsAccumulator:
         self.p_min = np.full((2, nc), np.inf)
         self.sat = np.zeros(nc)
         self.dwell = np.zeros(nc)
+        self.has_ff = False
         self.ff_sq = np.zeros(nc)
         self.ff_max = np.zeros(nc)
         self.V_max = 0.0
@@ -123,15 +131,18 @@ class MetricsAccumulator:
             np.minimum(self.p_min[j], cyl[f].min(axis=0), out=self.p_min[j])
         self.sat += np.sum(np.abs(cyl["valve_command"]) >= self.u_max - 1e-12, axis=0)
         self.dwell += np.sum(cyl["opening"] == 0.0, axis=0)
-        ctl = block.topics["/controller/state"]
-        de = ctl["f_friction_estimate"] - cyl["f_friction"]
-        self.ff_sq += np.sum(de * de, axis=0)
-        np.maximum(self.ff_max, np.max(np.abs(de), axis=0), out=self.ff_max)
-        V = ctl["lyapunov_V"]
-        self.V_max = max(self.V_max, float(np.max(V)))
-        self.V_last = float(V[-1])
-        self._V_tail.append((t, V.copy()))
-        self._trim(self._V_tail, float(t[-1]))
+        ctl = block.topics.get("/controller/state", {})
+        if "f_friction_estimate" in ctl:  # a controller that estimates friction
+            self.has_ff = True
+            de = ctl["f_friction_estimate"] - cyl["f_friction"]
+            self.ff_sq += np.sum(de * de, axis=0)
+            np.maximum(self.ff_max, np.max(np.abs(de), axis=0), out=self.ff_max)
+        if "lyapunov_V" in ctl:  # a controller that reports the Lyapunov function
+            V = ctl["lyapunov_V"]
+            self.V_max = max(self.V_max, float(np.max(V)))
+            self.V_last = float(V[-1])
+            self._V_tail.append((t, V.copy()))
+            self._trim(self._V_tail, float(t[-1]))
         self.t_last = float(t[-1])
 
     @staticmethod
@@ -166,9 +177,11 @@ class MetricsAccumulator:
                 "p_a_min": float(self.p_min[0, c]), "p_b_min": float(self.p_min[1, c]),
                 "valve_saturation_time": float(self.sat[c] * dt),
                 "deadzone_dwell_time": float(self.dwell[c] * dt),
-                "friction_estimate_rms_error": _rms(self.ff_sq[c], self.n),
-                "friction_estimate_max_error": float(self.ff_max[c]),
             }
+            if self.has_ff:
+                out["cylinders"][name].update({
+                    "friction_estimate_rms_error": _rms(self.ff_sq[c], self.n),
+                    "friction_estimate_max_error": float(self.ff_max[c])})
         if self._V_tail:
             Vt = np.concatenate([r[1] for r in self._V_tail])
             tt = np.concatenate([r[0] for r in self._V_tail])
@@ -248,4 +261,190 @@ def run_warnings(metrics: dict, events: dict, *, command_limit: float | None = N
                             f"{100 * TRACKING_FRACTION:.0f} % of the reference's "
                             f"{span:.3g} rad travel and {TRACKING_FLOOR:g} rad): the arm did "
                             "not follow the reference"})
+    return out
+
+
+# ------------------------------------------------ statistics of a whole run (studies)
+#: seconds at each end of a hold over which the friction estimate's start/end are averaged
+HOLD_EDGE = 0.1
+
+
+def hold_friction_stats(history: dict, phases, cylinder_names, t_end: float) -> dict:
+    """The friction estimate (and the true friction) over each hold (hold, rest) of a run.
+
+    For each window (the trajectory's phases named hold and rest, cut at the run's end)
+    and cylinder: mean, min, max of f_f hat; its start and end (means over the first and
+    last 0.1 s), change = end - start (> 0: it rises through the hold, as the paper's
+    Fig. 8), the least-squares slope (N/s), and the true friction's mean and end and the
+    estimate's bias at the end (end - true end).
+    """
+    out: dict = {}
+    t = history["time"]
+    if t.size == 0 or "f_friction_estimate" not in history["/controller/state"]:
+        return out  # nothing run, or a controller without a friction estimate
+    fh = history["/controller/state"]["f_friction_estimate"]
+    ff = history["/cylinder/state"]["f_friction"]
+    for name, t0, t1 in phases:
+        if name not in ("hold", "rest"):
+            continue
+        t1 = min(t1, t_end)
+        sel = (t >= t0) & (t < t1)
+        if np.count_nonzero(sel) < 2:
+            continue
+        ts = t[sel]
+        first = ts < ts[0] + HOLD_EDGE
+        last = ts >= ts[-1] - HOLD_EDGE + 1e-12
+        for c, cyl in enumerate(cylinder_names):
+            e, f = fh[sel, c], ff[sel, c]
+            key = f"ffhat.{name}.{cyl}."
+            start, end = float(np.mean(e[first])), float(np.mean(e[last]))
+            tc = ts - ts.mean()
+            slope = float(np.dot(tc, e - e.mean()) / np.dot(tc, tc))
+            out.update({key + "mean": float(np.mean(e)), key + "min": float(np.min(e)),
+                        key + "max": float(np.max(e)), key + "start": start, key + "end": end,
+                        key + "change": end - start, key + "slope": slope,
+                        key + "true_mean": float(np.mean(f)),
+                        key + "true_end": float(np.mean(f[last])),
+                        key + "bias_end": end - float(np.mean(f[last]))})
+    return out
+
+
+def residual_stats(history: dict, joint_names, cylinder_names, window: float = 1.0) -> dict:
+    """The residual set: the run's last ``window`` seconds.
+
+    ``residual.max_abs_error``: max |q - q_d| (per joint and over all); ``residual.
+    valve_command_std``: the standard deviation of the valve command (per cylinder and
+    the largest), near 0 when the loop has come to rest, volts when it is in a limit cycle
+    (the valve banging between the dead-zone edges or the command limits).
+    """
+    t = history["time"]
+    if t.size == 0:
+        return {}
+    e = history["/arm/state"]["q_error"]
+    sel = t >= t[-1] - window + 1e-12
+    per = np.max(np.abs(e[sel]), axis=0)
+    out = {f"residual.{j}.max_abs_error": float(per[i]) for i, j in enumerate(joint_names)}
+    out["residual.max_abs_error"] = float(np.max(per)) if per.size else float("nan")
+    u = history["/cylinder/state"]["valve_command"][sel]
+    su = np.std(u, axis=0)
+    out.update({f"residual.{c}.valve_command_std": float(su[i])
+                for i, c in enumerate(cylinder_names)})
+    out["residual.valve_command_std"] = float(np.max(su)) if su.size else float("nan")
+    return out
+
+
+def gain_stats(conditions) -> dict:
+    """Eq. 19, Eq. 20, the exact N_2 block and LuGre passivity, one column each.
+
+    ``conditions``: :func:`hydrocascade.gains.evaluate`'s, for every cylinder and
+    direction. ``holds``: for all of them. Bounds: Eq. 19 is K_obs < bound (the smallest
+    bound binds), Eq. 20 is K_D > bound (the largest binds).
+    """
+    out: dict = {}
+    for short, name, agg in (("eq19", "Eq. 19", min), ("eq20", "Eq. 20", max),
+                             ("n2", "N_2 block positive definite", None),
+                             ("passivity", "LuGre passivity", None)):
+        cs = [c for c in conditions if c.name == name]
+        if not cs:
+            continue
+        out[f"gains.{short}.holds"] = all(c.holds for c in cs)
+        if agg is not None:
+            out[f"gains.{short}.bound"] = float(agg(c.bound for c in cs))
+    return out
+
+
+#: the log fields that :func:`hold_friction_stats`, :func:`residual_stats` and
+#: :func:`activity_stats` read (a controller without a friction estimate has no
+#: ``f_friction_estimate``: :class:`HistoryRecorder` keeps the fields a run has)
+RUN_STATS_FIELDS = {"/arm/state": ("q_error",),
+                    "/cylinder/state": ("f_friction", "valve_command", "opening", "p_a", "p_b"),
+                    "/controller/state": ("f_friction_estimate",)}
+
+
+class HistoryRecorder:
+    """A recorder that keeps some fields of every block in memory (default
+    :data:`RUN_STATS_FIELDS`): :meth:`history` is the history that
+    ``Simulation.run(keep_history=True)`` gives, with only those fields, for a fraction
+    of its copying."""
+
+    def __init__(self, fields: dict[str, tuple[str, ...]] | None = None):
+        self.fields = RUN_STATS_FIELDS if fields is None else fields
+        self._time: list[np.ndarray] = []
+        self._data: list[dict[str, dict[str, np.ndarray]]] = []
+
+    def open(self, info) -> None:
+        pass
+
+    def write(self, block: LogBlock) -> None:
+        self._time.append(block.time_ns.copy())
+        self._data.append({t: {f: block.topics[t][f].copy() for f in fs
+                               if f in block.topics.get(t, {})}
+                           for t, fs in self.fields.items()})
+
+    def close(self, status: str, reason: str | None = None) -> None:
+        pass
+
+    def history(self) -> dict:
+        """``"time"`` (s) and topic -> field -> array, over every block written."""
+        if not self._time:
+            return {"time": np.zeros(0)}
+        out: dict = {"time": np.concatenate(self._time) * 1e-9}
+        for t, fs in self.fields.items():
+            out[t] = {f: np.concatenate([d[t][f] for d in self._data]) for f in fs
+                      if f in self._data[0][t]}
+        return out
+
+
+#: units of :func:`activity_stats`' values (``activity.*`` and per cylinder)
+ACTIVITY_UNITS = {"supply_energy": "J", "valve_reversals": "1", "command_travel": "V/s"}
+
+
+def activity_stats(history: dict, cfg, cylinder_names) -> dict:
+    """What the valves did over a run, from its log (``history``: topic -> field -> array,
+    and "time"), per cylinder and in total (``activity.*``):
+
+    * ``supply_energy`` [J]: the hydraulic energy drawn from the supply, the sum over the
+      log rows of p_s Q_s dt, Q_s the flow through the supply edge at the logged opening x
+      and chamber pressures (P->A for x > 0, P->B for x < 0; negative when a chamber above
+      supply pressure pushes oil back), :func:`hydrocascade.hydraulics.orifice_flow`;
+    * ``valve_reversals`` [1]: how often the opening changed sign (+ to - or - to +,
+      closed rows between them skipped): chatter, hunting, a limit cycle;
+    * ``command_travel`` [V/s]: the mean rate of change of the valve command,
+      sum |delta u| / duration (valve activity; wear and noise grow with it).
+
+    Sampled at the log rate: at 1 kHz it resolves the command (held between controller
+    samples) exactly and the energy to the row.
+    """
+    from .actuators import DP_E, K_A, K_B, P_S, cylinder_table
+    from .hydraulics import orifice_flow
+
+    t = history.get("time")
+    if t is None or t.size < 2:
+        return {}
+    cyl = history["/cylinder/state"]
+    x, pa, pb, u = cyl["opening"], cyl["p_a"], cyl["p_b"], cyl["valve_command"]
+    dt = float(np.median(np.diff(t)))
+    duration = float(t[-1] - t[0]) + dt
+    table = cylinder_table(cfg, list(cylinder_names))
+    out: dict = {}
+    totals = {"supply_energy": 0.0, "valve_reversals": 0, "command_travel": 0.0}
+    for i, name in enumerate(cylinder_names):
+        ps, ka, kb, dpe = (float(table[i, c]) for c in (P_S, K_A, K_B, DP_E))
+        xi, pai, pbi = x[:, i], pa[:, i], pb[:, i]
+        q = np.zeros(xi.shape[0])
+        for r in np.flatnonzero(xi):
+            xr = float(xi[r])
+            q[r] = orifice_flow(ka, xr, ps - float(pai[r]), dpe) if xr > 0.0 else \
+                orifice_flow(kb, -xr, ps - float(pbi[r]), dpe)
+        energy = float(np.sum(ps * q) * dt)
+        signs = np.sign(xi[xi != 0.0])
+        reversals = int(np.count_nonzero(np.diff(signs))) if signs.size > 1 else 0
+        travel = float(np.sum(np.abs(np.diff(u[:, i]))) / duration)
+        out[f"cylinders.{name}.supply_energy"] = energy
+        out[f"cylinders.{name}.valve_reversals"] = reversals
+        out[f"cylinders.{name}.command_travel"] = travel
+        totals["supply_energy"] += energy
+        totals["valve_reversals"] += reversals
+        totals["command_travel"] += travel
+    out.update({f"activity.{k}": v for k, v in totals.items()})
     return out

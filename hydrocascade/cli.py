@@ -25,15 +25,10 @@ EXPERIMENTS = ("paper", "friction-map", "friction-dynamic")
 
 
 def package_version() -> str:
-    """The installed distribution's version (pyproject.toml), else the package's own."""
-    from importlib.metadata import PackageNotFoundError, version
+    """The package's version (that of pyproject.toml)."""
+    from . import __version__
 
-    try:
-        return version("hydrocascade")
-    except PackageNotFoundError:
-        from . import __version__
-
-        return __version__
+    return __version__
 
 
 SET_HELP = ("override one configuration key (dotted, as printed by 'hydrocascade config'), "
@@ -172,6 +167,10 @@ def gain_findings(cfg, converged: bool = True) -> tuple[list[str], list[str]]:
 
 
 def cmd_simulate(args) -> int:
+    from .recorders.process import background_logs_default, prestart
+
+    if not args.no_rerun and background_logs_default():
+        prestart("rerun")  # the log writer imports rerun while this process sets up the run
     from .runner import check_out_dir, run_to_directory
 
     extra = []
@@ -227,14 +226,50 @@ def cmd_config(args) -> int:
 
 
 def cmd_check_gains(args) -> int:
-    from .gains import evaluate, format_report
+    from . import gains
+
+    if args.from_run is None:
+        cfg = _load(args)
+        conds = gains.evaluate(cfg, ydot_max=args.ydot_max)
+        if args.json:
+            print(json.dumps([c.as_dict() for c in conds], indent=2))
+        else:
+            print(gains.format_report(conds))
+        return EXIT_OK
+    if args.config:
+        raise ConfigError(f"check-gains: give a configuration ({args.config}) or --from "
+                          f"{args.from_run}, not both (--from uses the run's own config.toml; "
+                          "--set still applies)")
+    mcap, toml = gains.run_files(args.from_run)
+    cfg = load_config(toml, _rig_overrides(args))
+    motion, ref = gains.run_motion(mcap, cfg), gains.reference_motion(cfg)
+    conds = gains.evaluate(cfg, ydot_max=args.ydot_max, motion=motion)
+    if args.json:
+        print(json.dumps({"motion": motion.as_dict(), "reference": ref.as_dict(),
+                          "conditions": [c.as_dict() for c in conds]}, indent=2))
+    else:
+        print(gains.format_motion(motion, ref) + "\n\n" + gains.format_report(conds))
+    return EXIT_OK
+
+
+def cmd_linearize(args) -> int:
+    from .linearize import format_report, linearize
 
     cfg = _load(args)
-    conds = evaluate(cfg, ydot_max=args.ydot_max)
+    load = None
+    if args.friction_load is not None:
+        try:
+            load = [float(v) for v in args.friction_load.split(",")]
+        except ValueError:
+            raise ConfigError(f"--friction-load {args.friction_load!r}: expected numbers in N, "
+                              "one per cylinder, separated by commas") from None
+    model = linearize(cfg, args.at, source=args.source, valve=args.valve,
+                      friction=args.friction, direction=args.direction, friction_load=load,
+                      spool_lag=args.spool_lag)
     if args.json:
-        print(json.dumps([c.as_dict() for c in conds], indent=2))
+        print(json.dumps(model.as_dict(matrices=not args.no_matrices), indent=1))
     else:
-        print(format_report(conds))
+        print(format_report(model))
     return EXIT_OK
 
 
@@ -287,13 +322,19 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from .sweep import sweep_main
+    from .studies.execution import sweep_main
 
-    return sweep_main(args)
+    return sweep_main(args, _rig_overrides(args))
+
+
+def cmd_compare(args) -> int:
+    from .compare import compare_main
+
+    return compare_main(args)
 
 
 def cmd_sweep_plot(args) -> int:
-    from .sweep_plot import sweep_plot_main
+    from .studies.plot import sweep_plot_main
 
     return sweep_plot_main(args)
 
@@ -395,17 +436,66 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_replay)
 
     g = _sub(sub, "check-gains", "evaluate Eq. 19, Eq. 20 and LuGre passivity",
-             "Evaluate the paper's gain conditions Eq. 19 and Eq. 20, the exact N_2 block "
-             "condition that Eq. 20 bounds, and LuGre passivity, per cylinder and direction "
-             "(docs/errata.md, E9: the paper's own gains fail Eq. 20, a sufficient condition).")
+             "Evaluate the paper's gain conditions Eq. 19 and Eq. 20 (as printed and as Eq. A20 "
+             "gives it), the exact N_2 block condition that Eq. 20 bounds, and LuGre "
+             "passivity, per cylinder and direction, for the reference's motion or a run's "
+             "(--from), with pressure-dependent friction at its worst (docs/errata.md, E9: "
+             "the paper's own gains fail Eq. 20, a sufficient condition).",
+             "example:\n  hydrocascade check-gains --rig paper-2dof\n"
+             "  hydrocascade check-gains --from runs/paper/with_compensation")
     _add_config_args(g)
+    g.add_argument("--from", dest="from_run", metavar="RUN_DIR",
+                   help="use a run's own motion: its largest piston speeds per cylinder and "
+                   "direction, |J-bar| over its joint angles and its mean chamber pressures "
+                   "(from RUN_DIR/run.mcap, with RUN_DIR/config.toml)")
     g.add_argument("--ydot-max", type=float, metavar="M_PER_S",
                    help="actuator speed bound in m/s for Eq. 20 (default: the largest "
-                   "reference speed)")
+                   "speed of the reference, or of the run with --from, in each direction)")
     g.add_argument("--json", action="store_true",
                    help="print the conditions as a JSON list (name, cylinder, direction, holds, "
-                   "value, bound, text)")
+                   "applicable, status, value, bound, text, ...); with --from an object with "
+                   "the run's motion, the reference's and the conditions")
     g.set_defaults(func=cmd_check_gains)
+
+    li = _sub(sub, "linearize", "the sampled closed loop linearised about a hold point",
+              "Linearise the loop (arm from MuJoCo's transition matrices, valve with spool lag, "
+              "chambers, friction, the cascade controller and observer, the zero-order hold) "
+              "about a hold point, as a discrete-time state-space model at the controller "
+              "period: its eigenvalues (|z|, frequency, damping), the margins of the loop "
+              "opened at each valve command, the matrices (docs/linearization.md).",
+              "examples:\n  hydrocascade linearize                      the paper run's state "
+              "at 9 s\n  hydrocascade linearize --json > hold.json\n"
+              "  hydrocascade linearize --source equilibrium --valve open --friction presliding "
+              "\\\n      --set controller.gains.K_obs=20      unstable with the 5 ms spool "
+              "lag\n  ... --spool-lag 0                          stable without it")
+    _add_config_args(li)
+    li.add_argument("--at", type=float, metavar="SECONDS",
+                    help="time of the operating point (default: the middle of the reference's "
+                    "first hold, 9 s in the paper's experiment), rounded to a controller sample")
+    li.add_argument("--source", choices=["run", "equilibrium"], default="run",
+                    help="run: the state of a run of the configuration at --at (default); "
+                    "equilibrium: the exact rest state at the reference's value there")
+    li.add_argument("--valve", choices=["actual", "open", "closed"], default="actual",
+                    help="actual: the kernels as they are; open: the branch's linear extension "
+                    "through the overlap (the dead-zone inverse cancelling it); closed: the spool "
+                    "inside the overlap, no valve gain")
+    li.add_argument("--friction", choices=["actual", "presliding", "sliding", "off"],
+                    default="actual", help="presliding: elastic bristles (sigma0, sigma1: the "
+                    "hold); sliding: the viscous slope sigma2; off: frictionless")
+    li.add_argument("--direction", choices=["auto", "+", "-", "mean"], default="auto",
+                    help="friction parameter set: auto (dy/dt's sign; the mean where dy/dt = 0), "
+                    "+, - or the mean of both")
+    li.add_argument("--spool-lag", type=float, metavar="SECONDS",
+                    help="the spool time constant of the plant and the controller's model "
+                    "(default: the configuration's; 0: no lag)")
+    li.add_argument("--friction-load", metavar="N[,N...]",
+                    help="--source equilibrium: the friction force each cylinder holds at rest "
+                    "(default 0)")
+    li.add_argument("--json", action="store_true",
+                    help="print the model as JSON: operating point, regime, eigenvalues, margins, "
+                    "A, B, C, D")
+    li.add_argument("--no-matrices", action="store_true", help="--json without A, B, C, D")
+    li.set_defaults(func=cmd_linearize)
 
     c = _sub(sub, "config", "print the fully resolved configuration as TOML",
              "Print every parameter with its value, as TOML, each with its unit, allowed range "
@@ -427,15 +517,46 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--jobs", type=int, help="workers (default: one per core)")
     w.add_argument("--out", metavar="DIR", help="study directory (default runs/sweeps/<name>); "
                    "the same --out again resumes")
-    w.add_argument("--logs", choices=["none", "summary", "full"], default="none",
+    w.add_argument("--logs", choices=["none", "summary", "mcap", "full"], default="none",
                    help="per-sample run directories: none, summary (config.toml, "
-                   "summary.json) or full (also run.mcap, run.rrd)")
+                   "summary.json), mcap (also run.mcap) or full (also run.mcap, run.rrd)")
     w.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a key of the study's base configuration (repeatable)")
     _add_rig_arg(w)
     w.add_argument("--force", action="store_true", help="discard results already in --out")
     w.add_argument("--quiet", action="store_true", help="no progress bar")
     w.set_defaults(func=cmd_sweep)
+
+    cp = _sub(sub, "compare", "several controllers side by side across conditions "
+              "(docs/controllers.md)",
+              "Run several controllers on the same rig, reference and sensor set across "
+              "conditions (ideal, realistic sensors, model error in payload, friction and dead "
+              "zone, a disturbance force) through the sweep machinery, and write compare.md, "
+              "compare.json and figures (error traces side by side, a bar chart per metric).",
+              "example:\n  hydrocascade compare --jobs 2 --out runs/compare\n"
+              "  hydrocascade compare --controllers cascade,pid --conditions ideal,friction "
+              "--duration 12")
+    cp.add_argument("spec", nargs="?", help="compare spec (TOML: [compare], [base], "
+                    "[[controller]], [[condition]]; default: every built-in controller and "
+                    "condition)")
+    cp.add_argument("--controllers", metavar="A,B,...", help="controllers by name, comma "
+                    "separated (cascade, cascade_nocomp, cascade_static, cascade_lischinsky, "
+                    "cascade_adaptive, pid, backstepping)")
+    cp.add_argument("--conditions", metavar="A,B,...", help="conditions by name (ideal, "
+                    "sensors, payload, friction, deadzone, disturbance)")
+    cp.add_argument("--duration", type=float, metavar="SECONDS", help="simulated time per run")
+    cp.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a key of the base configuration (repeatable)")
+    _add_rig_arg(cp)
+    cp.add_argument("--backend", choices=["local", "ray"], default="local",
+                    help="local worker processes (default) or a Ray cluster")
+    cp.add_argument("--address", help="ray: join this cluster (default: start a local one)")
+    cp.add_argument("--jobs", type=int, help="workers (default: one per core)")
+    cp.add_argument("--out", metavar="DIR", help="output directory (default "
+                    "runs/compare/<name>); the same --out again resumes")
+    cp.add_argument("--force", action="store_true", help="discard results already in --out")
+    cp.add_argument("--quiet", action="store_true", help="no progress bar")
+    cp.set_defaults(func=cmd_compare)
 
     rg = _sub(sub, "rigs", "list the bundled rigs (docs/rigs.md)")
     rg.set_defaults(func=cmd_rigs)
@@ -464,11 +585,15 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as e:  # argparse: 2 on bad usage, 0 on --help
         return int(e.code or 0)
+    if argv is None and args.command == "simulate":
+        # a simulate process draws nothing with MuJoCo: skip its OpenGL set-up on import
+        # (GLFW's library search, 40-150 ms), unless the user chose a backend
+        os.environ.setdefault("MUJOCO_GL", "disable")
     try:
         rc = int(args.func(args))
-        if argv is None and rc in (130, 143) and args.command == "simulate":
-            # Interrupted from the shell: the logs and summary.json are closed and written,
-            # and tearing down numba, LLVM and MuJoCo would take another 0.3-1 s. Leave now.
+        if argv is None and args.command == "simulate":
+            # The run is over: its logs and summary.json are closed and written, and
+            # tearing down numba, LLVM and MuJoCo would take another 0.2-1 s. Leave now.
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(rc)

@@ -142,7 +142,8 @@ class ValveConfig:
     deadzone_lower: float = _p(-0.9, "V", "lower edge of the overlap band", le=0.0)
     deadzone_upper: float = _p(1.1, "V", "upper edge of the overlap band", ge=0.0)
     command_limit: float = _p(10.0, "V", "command saturation (full opening)", gt=0.0, le=1e3)
-    dp_regularisation: float = _p(1e5, "Pa", "dp_e of the regularised orifice root", gt=0.0)
+    dp_regularisation: float = _p(1e5, "Pa", "dp_e of the regularised orifice root (0: the "
+                                  "plain square root, no regularisation)", ge=0.0)
 
 
 # --------------------------------------------------------------------- friction
@@ -223,8 +224,10 @@ class OpenLoopConfig:
 class ControllerConfig:
     """The controller in the loop and its own model of the plant."""
 
-    kind: str = _p("cascade", "-", "cascade (the paper) or open_loop",
-                   choices=["cascade", "open_loop"])
+    kind: str = _p("cascade", "-", "the controller: a built-in name (cascade: the paper's; "
+                   "cascade_static, cascade_lischinsky, cascade_adaptive, pid, backstepping: "
+                   "the baselines; open_loop), 'package.module:Class' or "
+                   "'path/to/file.py:Class' (docs/controllers.md)")
     rate: float = _p(1000.0, "Hz", "sample rate (zero-order hold on the valve command)", gt=0.0)
     friction_compensation: bool = _p(True, "-", "use the friction observer (off: f_f hat = 0)")
     fhd_derivative: str = _p("difference", "-",
@@ -236,6 +239,8 @@ class ControllerConfig:
                            "the controller's model differs from the plant: dotted plant keys "
                            "(arm., cylinder., valve., friction.) -> values it believes")
     open_loop: OpenLoopConfig = _sub(OpenLoopConfig)
+    params: dict = _p({}, "-", "the controller's own parameters (its Params: checked and "
+                      "completed with their defaults; docs/controllers.md)")
 
 
 # ------------------------------------------------------------------- trajectory
@@ -309,6 +314,18 @@ class SensorConfig:
     seed: int = _p(0, "-", "seed of the sensor noise", ge=0, integer=True)
 
 
+# ------------------------------------------------------------------ disturbance
+@dataclass
+class DisturbanceConfig:
+    """An external generalised force on the joints over a window of time (a push on the
+    arm; none by default)."""
+
+    joint_force: list = _p([], "N m", "generalised force on each joint (N m on a hinge, N on "
+                           "a slide), applied for t_start <= t < t_end; []: none")
+    t_start: float = _p(0.0, "s", "when the force starts", ge=0.0)
+    t_end: float = _p(0.0, "s", "when it ends (t_end > t_start)", ge=0.0)
+
+
 # ------------------------------------------------------------------- simulation
 @dataclass
 class SimulationConfig:
@@ -359,6 +376,7 @@ class Config:
     trajectory: TrajectoryConfig = _sub(TrajectoryConfig)
     initial: InitialConfig = _sub(InitialConfig)
     sensors: SensorConfig = _sub(SensorConfig)
+    disturbance: DisturbanceConfig = _sub(DisturbanceConfig)
     simulation: SimulationConfig = _sub(SimulationConfig)
     logging: LoggingConfig = _sub(LoggingConfig)
     cylinders: dict = _p({}, "-", "per-cylinder overrides of the cylinder, valve and friction "
@@ -472,15 +490,24 @@ def _commented_table(obj, prefix: str, lines: list[str]) -> None:
     for f, v in later:
         key = prefix + f.name
         lines.append("")
+        if f.name == "params" and isinstance(obj, ControllerConfig):
+            # the chosen controller's own parameters, with its Params' units and ranges
+            from .controllers import params_object
+
+            try:
+                v = params_object(obj.kind, v) if v or obj.kind else v
+            except ConfigError:
+                pass
         if is_dataclass(v):
             doc = _class_doc(type(v))
             if doc:
                 lines.append(f"# {doc}")
             lines.append(f"[{key}]")
             _commented_table(v, key + ".", lines)
-        else:  # a table of free keys (controller.model_error)
+        else:  # a table of free keys (controller.model_error, controller.params)
+            example = "; e.g. \"arm.link1.mass\" = 20.0" if f.name == "model_error" else ""
             lines.extend(f"# {ln}" for ln in textwrap.wrap(
-                f"{f.metadata.get('doc', '')}; e.g. \"arm.link1.mass\" = 20.0", _WIDTH - 2))
+                f"{f.metadata.get('doc', '')}{example}", _WIDTH - 2))
             nested: dict = dict(v)
             for part in reversed(key.split(".")):
                 nested = {part: nested}
@@ -737,6 +764,19 @@ def _check(cfg: Config) -> None:
                               f"{', '.join(PLANT_SECTIONS)}) can differ in the controller's model")
     if cfg.controller.model_error:
         controller_model_config(cfg)  # validates keys and values
+    dist = cfg.disturbance
+    if dist.joint_force and not dist.t_end > dist.t_start:
+        raise ConfigError(f"disturbance: t_end = {dist.t_end} s must be after t_start = "
+                          f"{dist.t_start} s for the force {dist.joint_force} to act")
+    _check_controller(cfg)
+
+
+def _check_controller(cfg: Config) -> None:
+    """``controller.kind`` names a loadable controller class, and ``controller.params`` are
+    its parameters (completed with the defaults of its ``Params``, if it declares them)."""
+    from .controllers import resolve_params
+
+    cfg.controller.params = resolve_params(cfg.controller.kind, cfg.controller.params)
 
 
 def _check_cylinder_trajectory(cfg: Config) -> None:
@@ -845,6 +885,12 @@ def config_from_dict(data: dict, base_dir: Path | None = None) -> Config:
     if not isinstance(rig, str) or not rig:
         raise ConfigError(f"rig: expected a bundled rig's name or a rig file's path, got {rig!r}")
     data = deep_merge(load_rig_data(rig, base_dir), data)
+    ctl = data.get("controller")
+    if isinstance(ctl, dict) and isinstance(ctl.get("kind"), str):
+        # a controller in a file: relative to the configuration file, else the working dir
+        from .controllers import resolve_kind
+
+        data["controller"] = dict(ctl, kind=resolve_kind(ctl["kind"], base_dir))
     if _is_path(rig):  # the resolved configuration names the rig file wherever it is run
         data["rig"] = str(rig_path(rig, base_dir).resolve())
     cfg = _build(Config, data, "")

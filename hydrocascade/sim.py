@@ -4,9 +4,9 @@ One physics step of length dt (``simulation.timestep``):
 
 1. ``mj_step1``: positions and velocities of the arm at t; MuJoCo computes the
    cylinder lengths, velocities and moment arms (y, dy/dt, J-bar);
-2. at a controller sample (every ``1 / (controller.rate dt)`` steps) the sensors
-   measure q, qdot, p_a, p_b and the controller computes the valve command u, held
-   until the next sample (zero-order hold);
+2. at a controller sample (every ``1 / (controller.rate dt)`` steps) the reference is
+   evaluated, the sensors measure q, qdot, p_a, p_b (y, ydot exactly) and the controller
+   computes the valve command u, held until the next sample (zero-order hold);
 3. the actuators advance spool, pressures and friction over [t, t + dt] in sub-steps
    along the stroke predicted from the arm's response and write the load force
    f_L = f_H - f_f the step applies into ``ctrl`` (``simulation.coupling``,
@@ -24,10 +24,14 @@ process fail. Without one, runs can go side by side in one process. A run is a p
 function of its configuration: ``Simulation(cfg).run()``.
 
 The steps run in one compiled kernel, :func:`hydrocascade._loop.run_steps` (MuJoCo's C
-functions called directly, the plant, the paper's controller and the log rows compiled
-in), which returns to Python once per log block (about 0.1 s simulated) for the envelope
-checks, metrics and recorders, and at each controller sample for any other controller or
-sensor model. The clock is t = k dt, k the step index (docs/performance.md).
+functions called directly, the plant, the controller's compiled form and the log rows
+compiled in), which returns to Python once per log block (about 0.1 s simulated) for the
+envelope checks, metrics and recorders, and at each controller sample for a controller
+without a compiled form or a sensor model. The controller is whatever ``controller.kind``
+names (:mod:`hydrocascade.controllers`); the loop knows it only by its interface: its
+compiled kernels and record, or its Python ``update``, and its declared telemetry, which
+extends the run's log fields (:func:`hydrocascade.logfields.fields_for`). The clock is
+t = k dt, k the step index (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ import numpy as np
 
 from . import __version__
 from ._loop import (  # noqa: F401
+    BAD_COMMAND,
     BLOCK_FULL,
     DONE,
     NEED_CONTROL,
@@ -52,17 +57,20 @@ from ._loop import (  # noqa: F401
     ArmRecord,
     Clock,
     CommandRecord,
-    ControllerLog,
+    InlineController,
     LogRecord,
+    TaskRecord,
+    kernel_args,
+    loop_for,
     run_steps,
 )
 from ._mjc import FNS
 from .actuators import P_MIN, P_S, STROKE, U_MAX, Actuators
 from .analysis import MetricsAccumulator
 from .config import Config, to_toml
-from .controller import CascadeController, make_controller
-from .logfields import FIELDS, SCALAR_FIELDS, TOPICS
-from .logfields import width as field_width
+from .controllers import build_controller
+from .controllers.api import Measurement, Truth
+from .logfields import DEFAULT_TABLE, FieldTable
 from .model import ArmModel, Dynamics, build_model
 from .recorders.base import LogBlock, Recorder, RunInfo
 from .sensors import Sensors
@@ -146,7 +154,11 @@ class Simulation:
         self.n_j, self.n_c = arm.n_joints, arm.n_cylinders
         self.trajectory = make_trajectory(cfg, self.n_j)
         self.actuators = Actuators(cfg, arm.cylinder_names, n_dof=self.m.nv)
-        self.controller = make_controller(cfg, self.trajectory, arm)
+        #: the run's controller with its context, log fields and compiled form
+        self.loaded = build_controller(cfg, self.trajectory, arm)
+        self.controller = self.loaded.controller
+        #: the run's log fields: the fixed ones and the controller's telemetry
+        self.fields: FieldTable = self.loaded.table
         self.sensors = Sensors(cfg.sensors, 1.0 / cfg.controller.rate, self.n_j, self.n_c)
         dt = cfg.simulation.timestep
         self.dt = dt
@@ -155,7 +167,11 @@ class Simulation:
         self.n_steps = int(round(cfg.simulation.duration / dt))
         self.envelope = _Envelope(p_max=2.0 * cfg.valve.supply_pressure + 1e6,
                                   impact_speed=cfg.simulation.max_end_stop_speed)
-        self._truth = Dynamics(arm)  # for the equilibrium and the Lyapunov function's H
+        # the plant's own dynamics, for the initial equilibrium (gravity, J-bar) only: the logged
+        # Lyapunov function V uses the controller's H, from its own model at the sample
+        self._truth = Dynamics(arm)
+        self._push = _per(cfg.disturbance.joint_force, arm.joint_names,
+                          "disturbance.joint_force", 0.0)
         self._initialise()
 
     # ------------------------------------------------------------ initial state
@@ -213,6 +229,19 @@ class Simulation:
         self.actuators.set_state(p_a, p_b, 0.0, z0, y)
         d.ctrl[arm.actuator_ids] = self.actuators.A_a * p_a - self.actuators.A_b * p_b
 
+    def arm_record(self) -> ArmRecord:
+        """The loop's record of the plant's MuJoCo model and data, and the disturbance."""
+        m, d, arm = self.m, self.d, self.arm
+        dist = self.cfg.disturbance
+        return ArmRecord(FNS, m._address, d._address, d.qpos, d.qvel, d.actuator_length,
+                         d.actuator_velocity, d.ctrl, d.xpos, d.xquat, d.site_xpos,
+                         arm.qpos_adr, arm.dof_adr, arm.actuator_ids, arm.l_min,
+                         np.zeros(self.n_c), np.zeros(self.n_c), d.qfrc_applied,
+                         self._push, float(dist.t_start), float(dist.t_end),
+                         d.actuator_moment, d.moment_rownnz, d.moment_rowadr,
+                         d.moment_colind, np.zeros(self.n_j), np.zeros(self.n_c),
+                         d.qfrc_bias, d.qfrc_constraint)
+
     def run_info(self, scenario: str | None = None) -> RunInfo:
         arm = self.arm
         return RunInfo(
@@ -223,7 +252,7 @@ class Simulation:
             cylinder_sites=arm.cylinder_sites(), version=__version__,
             mujoco_version=mujoco.__version__,
             created_utc=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-            log_rate_hz=self.cfg.logging.rate)
+            log_rate_hz=self.cfg.logging.rate, fields=self.fields)
 
     # -------------------------------------------------------------------- loop
     def run(self, recorders: Sequence[Recorder] = (), keep_history: bool = False,
@@ -246,7 +275,8 @@ class Simulation:
         n_j, n_c = self.n_j, self.n_c
         if pipeline is None:
             pipeline = pipeline_default(bool(recorders))
-        bufs = [_LogBuffer(block_size, n_j, n_c, m.nbody, m.nsite) for _ in range(2)]
+        table = self.fields
+        bufs = [_LogBuffer(block_size, n_j, n_c, m.nbody, m.nsite, table) for _ in range(2)]
         metrics = MetricsAccumulator(self.trajectory.phases(), list(arm.joint_names),
                                      list(arm.cylinder_names), cfg.valve.command_limit)
         history: list[LogBlock] | None = [] if keep_history else None
@@ -255,39 +285,39 @@ class Simulation:
         dt, ctrl_every, log_every = self.dt, self.ctrl_every, self.log_every
         qadr, vadr = arm.qpos_adr, arm.dof_adr
         sensors = self.sensors
-        gains = cfg.controller.gains
-        is_cascade = isinstance(ctrl, CascadeController)
-        # the paper's controller with ideal sensors runs inside the compiled loop; any
-        # other controller or sensor model is called from Python at each sample
-        inline = type(ctrl) is CascadeController and sensors.ideal
-        tel = ctrl.telemetry
-        if inline:
-            u = ctrl.record.state.u
-            ctrl_args = ctrl.record
-            tq, tqd, tqdd = tel.q_desired, tel.qdot_desired, tel.qddot_desired
-            tfhd, tfhat, tzhat, tH = (tel.f_hydraulic_desired, tel.f_friction_estimate,
-                                      tel.z_estimate, tel.inertia)
-        else:
-            u = np.zeros(n_c)
-            ctrl_args = None
-            tq, tqd, tqdd = np.zeros(n_j), np.zeros(n_j), np.zeros(n_j)
-            tfhd, tfhat, tzhat = np.zeros(n_c), np.zeros(n_c), np.zeros(n_c)
-            tH = np.zeros((n_j, n_j))
-        mq, mqd, mpa, mpb = np.zeros(n_j), np.zeros(n_j), np.zeros(n_c), np.zeros(n_c)
+        loaded = self.loaded
+        name = loaded.name
+        compiled = loaded.compiled
+        # a controller with a compiled form runs inside the compiled loop while the sensors
+        # are ideal; otherwise the loop returns to Python at each sample
+        inline = compiled is not None and sensors.ideal
         clock = Clock(int(self.n_steps), float(d.time), float(dt), int(ctrl_every),
                       int(log_every))
-        arm_rec = ArmRecord(FNS, m._address, d._address, d.qpos, d.qvel, d.actuator_length,
-                            d.actuator_velocity, d.ctrl, d.xpos, d.xquat, d.site_xpos, qadr,
-                            vadr, arm.actuator_ids, arm.l_min, np.zeros(n_c), np.zeros(n_c),
-                            d.actuator_moment, d.moment_rownnz, d.moment_rowadr,
-                            d.moment_colind, np.zeros(n_j), d.qfrc_bias, d.qfrc_applied,
-                            d.qfrc_constraint)
-        cmd = CommandRecord(u, mq, mqd, mpa, mpb)
-        tel_rec = ControllerLog(tq, tqd, tqdd, tfhd, tfhat, tzhat, tH, float(gains.Lambda),
-                                float(gains.K_P1), float(gains.K_obs), is_cascade)
+        arm_rec = self.arm_record()
+        u = np.zeros(n_c)
+        meas_rec = Measurement(np.zeros(n_j), np.zeros(n_j), np.zeros(n_c), np.zeros(n_c),
+                               np.zeros(n_c), np.zeros(n_c))
+        cmd = CommandRecord(u, meas_rec)
+        task = TaskRecord(np.asarray(self.trajectory.kernel_params(), dtype=float),
+                          np.zeros((4, n_j)), float(cfg.controller.gains.Lambda))
+        tel = loaded.telemetry.buffer
+        if compiled is not None:
+            truth = Truth(*(np.zeros(n_j) for _ in range(2)), *(np.zeros(n_c) for _ in range(8)))
+            k_update, k_probe = kernel_args(compiled.update, compiled.probe)
+            # without a probe, the loop's do-nothing probe gets an empty array: a kernel of
+            # this package never sees a type of the controller's (its cache index is shared)
+            ctrl_rec = InlineController(compiled.record,
+                                        compiled.probe_record if compiled.probe is not None
+                                        else np.zeros(0), truth, inline,
+                                        compiled.probe is not None)
+        else:
+            k_update = k_probe = ctrl_rec = None
+        loop_fn = loop_for(compiled.update if compiled is not None else None)
         plant = act.record
-        logs = [LogRecord(b.data, b.time_ns, b.col, b.poses["body_xpos"],
+        logs = [LogRecord(b.data, b.time_ns, b.col, b.tel_col, b.poses["body_xpos"],
                           b.poses["body_xquat"], b.poses["site_xpos"]) for b in bufs]
+        act_len, act_vel, ids, l_min = d.actuator_length, d.actuator_velocity, \
+            arm.actuator_ids, arm.l_min
 
         env = self.envelope.reset()
         status, reason = "ok", None
@@ -296,8 +326,22 @@ class Simulation:
         loop = {"k": 0, "phase": PH_STEP1, "t": t}
         mute_mujoco_warnings(d)
         warn0 = _warning_count(d)
-        if inline:
-            ctrl.reset(t, None)
+        if inline:  # the first measurement, as the loop takes it at its first sample
+            meas_rec.q[:], meas_rec.qdot[:] = d.qpos[qadr], d.qvel[vadr]
+            meas_rec.p_a[:], meas_rec.p_b[:] = act.p_a, act.p_b
+            meas_rec.y[:], meas_rec.ydot[:] = act_len[ids] - l_min, act_vel[ids]
+            _call_controller(ctrl.reset, name, "reset", t, meas_rec)
+
+        def python_sample(tt: float, k: int) -> None:
+            """A controller sample from Python (no compiled form, or a sensor model)."""
+            meas = sensors.measure(d.qpos[qadr], arm_rec.qdot, act.p_a, act.p_b,
+                                   act_len[ids] - l_min, arm_rec.ydot_s)
+            if k == 0:
+                _call_controller(ctrl.reset, name, "reset", tt, meas)
+            ret = _call_controller(ctrl.update, name, "update", tt, meas)
+            u[:] = _checked_commands(ret, name, tt, arm.cylinder_names)
+            for dst, src in zip(meas_rec, meas, strict=True):
+                dst[:] = src
 
         def advance(i: int) -> int:
             """Fill bufs[i] (the worker's side): steps until the block is full or the end."""
@@ -305,23 +349,19 @@ class Simulation:
             k, phase, tt = loop["k"], loop["phase"], loop["t"]
             try:
                 while True:
-                    code, k, phase, b.rows, tt = run_steps(
-                        k, phase, tt, b.rows, clock, arm_rec, plant, cmd, ctrl_args, tel_rec,
-                        logs[i])
+                    code, k, phase, b.rows, tt = loop_fn(
+                        k, phase, tt, b.rows, clock, arm_rec, plant, cmd, task, k_update,
+                        k_probe, ctrl_rec, tel, logs[i])
                     if abs(tt - d.time) > 1e-6:  # MuJoCo's clock went its own way
                         raise Diverged(f"MuJoCo's clock reads {d.time!r} s at t = {tt:.6f} s "
                                        "(its state was reset)")
+                    if code == BAD_COMMAND:
+                        raise Diverged(f"controller {name}: its compiled update wrote a "
+                                       f"non-finite valve command u = {u.tolist()} V at "
+                                       f"t = {tt:.4f} s")
                     if code != NEED_CONTROL:
                         return code
-                    meas = sensors.measure(d.qpos[qadr], arm_rec.qdot, act.p_a, act.p_b)
-                    if k == 0:
-                        ctrl.reset(tt, meas)
-                    u[:] = ctrl.update(tt, meas)
-                    mq[:], mqd[:], mpa[:], mpb[:] = meas.q, meas.qdot, meas.p_a, meas.p_b
-                    tq[:], tqd[:], tqdd[:] = tel.q_desired, tel.qdot_desired, tel.qddot_desired
-                    if is_cascade:
-                        tfhd[:], tfhat[:] = tel.f_hydraulic_desired, tel.f_friction_estimate
-                        tzhat[:], tH[:] = tel.z_estimate, tel.inertia
+                    python_sample(tt, k)
             finally:
                 loop["k"], loop["phase"], loop["t"] = k, phase, tt
                 b.t_end = tt
@@ -428,6 +468,38 @@ class Simulation:
                          joint_names=arm.joint_names, cylinder_names=arm.cylinder_names)
 
 
+def _call_controller(fn, name: str, what: str, t: float, meas):
+    """``fn(t, meas)`` of the run's controller; an exception in it ends the run as diverged,
+    with a reason naming the controller."""
+    try:
+        return fn(t, meas)
+    except (Diverged, KeyboardInterrupt):
+        raise
+    except Exception as e:  # noqa: BLE001 - the controller's own code failed
+        raise Diverged(f"controller {name}: {what} raised {type(e).__name__} at "
+                       f"t = {t:.4f} s: {e}") from e
+
+
+def _checked_commands(ret, name: str, t: float, cylinder_names) -> np.ndarray:
+    """The valve commands a controller's update returned, checked: one finite number per
+    cylinder (otherwise the run ends as diverged, naming the controller)."""
+    n = len(cylinder_names)
+    try:
+        u = np.asarray(ret, dtype=float)
+    except (TypeError, ValueError):
+        raise Diverged(f"controller {name}: update returned {ret!r} at t = {t:.4f} s, not "
+                       f"valve commands (an array of {n} numbers [V], one per cylinder: "
+                       f"{', '.join(cylinder_names)})") from None
+    if u.shape != (n,):
+        raise Diverged(f"controller {name}: update returned {u.size} valve command(s) of shape "
+                       f"{u.shape} at t = {t:.4f} s; expected {n}, one per cylinder "
+                       f"({', '.join(cylinder_names)})")
+    if not np.all(np.isfinite(u)):
+        raise Diverged(f"controller {name}: update returned a non-finite valve command "
+                       f"u = {u.tolist()} V at t = {t:.4f} s")
+    return u
+
+
 def _per(values, names, key: str, default: float | None = None) -> np.ndarray:
     """A list from the configuration with one value per joint or cylinder ([]: default)."""
     from .config import ConfigError
@@ -435,9 +507,9 @@ def _per(values, names, key: str, default: float | None = None) -> np.ndarray:
     if not values and default is not None:
         return np.full(len(names), default)
     if len(values) != len(names):
+        per = "joint" if key.endswith(("q", "qdot", "q_offset", "joint_force")) else "cylinder"
         raise ConfigError(f"{key} = {list(values)}: expected {len(names)} value(s), one per "
-                          f"{'joint' if key.endswith(('q', 'qdot', 'q_offset')) else 'cylinder'}"
-                          f" ({', '.join(names)})")
+                          f"{per} ({', '.join(names)})")
     return np.asarray(values, dtype=float)
 
 
@@ -524,6 +596,8 @@ def mujoco_warning_texts(d, before: np.ndarray) -> list[str]:
 def _finite_rows(buf: _LogBuffer) -> int:
     """The number of leading rows of the block whose every logged value is finite."""
     r = buf.rows
+    if np.isfinite(buf.data[:r]).all():  # the fields are the columns of buf.data
+        return r
     ok = np.ones(r, dtype=bool)
     for group in (buf.arm, buf.cyl, buf.ctl):
         for arr in group.values():
@@ -618,30 +692,26 @@ class _LogBuffer:
     """Preallocated log rows: one (size, columns) array; the fields are views of its columns.
 
     ``arm``, ``cyl``, ``ctl``: field -> (size, n) or (size,) view; ``col``: the first column
-    of each field of :data:`hydrocascade.logfields.FIELDS`, in its order (the compiled loop
-    writes a row in place, ``row[col[Col.NAME] + i]``).
+    of each fixed field (:data:`hydrocascade.logfields.Col`), ``tel_col`` the first of the
+    controller's telemetry (:meth:`hydrocascade.logfields.FieldTable.layout`; the compiled
+    loop writes a row in place, ``row[col[Col.NAME] + i]``).
     """
 
-    def __init__(self, size: int, n_j: int, n_c: int, nbody: int, nsite: int):
+    def __init__(self, size: int, n_j: int, n_c: int, nbody: int, nsite: int,
+                 table: FieldTable = DEFAULT_TABLE):
         self.size = size
         self.rows = 0
         self.t_end = 0.0  # simulation time at the last row (set by the loop)
         self.time_ns = np.zeros(size, dtype=np.int64)
-        start: dict[tuple[str, str], int] = {}
-        width: dict[tuple[str, str], int] = {}
-        ncol = 0
-        for f in FIELDS:
-            w = field_width(f.name, n_j, n_c)
-            start[(f.topic, f.name)], width[(f.topic, f.name)] = ncol, w
-            ncol += w
+        self.table = table
+        ncol, start, self.col, self.tel_col = table.layout(n_j, n_c)
         self.data = np.zeros((size, ncol))
-        self.col = np.array([start[(f.topic, f.name)] for f in FIELDS], dtype=np.int64)
 
         def cols(topic):
             out = {}
-            for f in TOPICS[topic]:
-                c, w = start[(topic, f)], width[(topic, f)]
-                out[f] = self.data[:, c] if f in SCALAR_FIELDS else self.data[:, c:c + w]
+            for f in table.topics[topic]:
+                c, w = start[f], table.width(f, n_j, n_c)
+                out[f] = self.data[:, c] if f in table.scalar_fields else self.data[:, c:c + w]
             return out
         self.arm = cols("/arm/state")
         self.cyl = cols("/cylinder/state")
@@ -662,6 +732,8 @@ class _LogBuffer:
     def trim_finite(self) -> None:
         """Keep only the leading rows whose every value is finite (diverged runs)."""
         r = self.rows
+        if r == 0:
+            return
         ok = np.ones(r, dtype=bool)
         for group in (self.arm, self.cyl, self.ctl):
             for arr in group.values():
@@ -687,10 +759,131 @@ def _concat(blocks: list[LogBlock], arm: ArmModel) -> dict:
     if not blocks:
         return {"time": np.zeros(0)}
     out: dict = {"time": np.concatenate([b.time_ns for b in blocks]) * 1e-9}
-    for topic in TOPICS:
-        out[topic] = {f: np.concatenate([b.topics[topic][f] for b in blocks])
-                      for f in TOPICS[topic]}
+    for topic, fields in blocks[0].topics.items():
+        out[topic] = {f: np.concatenate([b.topics[topic][f] for b in blocks]) for f in fields}
     return out
+
+
+class Stepper:
+    """The loop one controller sample at a time, with the valve commands given by the caller.
+
+    ``reset()`` puts the rig in its initial state and runs to the first sample (t = 0);
+    ``step(u)`` holds the valve commands ``u`` [V] (one per cylinder) over one controller
+    period and stops at the next sample. Both return ``None`` while the run is within
+    its physical envelope, or the reason it left it (the checks of
+    :meth:`Simulation.run`, on the log rows of that period). After each call the
+    arrays ``meas`` (the measurement after the sensor models), ``q``, ``qdot`` (the true
+    joint state), ``y``, ``ydot`` (cylinder strokes and rates; the velocities are those the
+    loop's sensors see: with the second-order coupling at the step's time, docs/timestep.md),
+    ``ref`` (q_d and its derivatives, :meth:`~hydrocascade.trajectory.Reference.evaluate`)
+    and ``t`` [s] describe the sample. The disturbance (``disturbance``) acts as in
+    :meth:`Simulation.run`. A run has ``n_samples`` periods: ``simulation.duration`` in whole
+    controller periods. Nothing is logged: the rows only feed the envelope checks.
+    """
+
+    def __init__(self, sim: Simulation):
+        self.sim = sim
+        m, n_j, n_c = sim.m, sim.n_j, sim.n_c
+        self.n_samples = max(1, int(round(sim.cfg.simulation.duration * sim.cfg.controller.rate)))
+        rows = -(-sim.ctrl_every // sim.log_every) + 1  # the rows of one period, and one more
+        # the fixed fields only: the caller is the controller, it has no telemetry here
+        self._buf = _LogBuffer(rows, n_j, n_c, m.nbody, m.nsite, FieldTable())
+        self.u = np.zeros(n_c)
+        self.q, self.qdot = np.zeros(n_j), np.zeros(n_j)
+        self.y, self.ydot = np.zeros(n_c), np.zeros(n_c)
+        self.meas = None
+        self.ref = np.zeros((4, n_j))  # the reference at the sample: q_d, its derivatives
+        self.t = 0.0
+        self.sample = 0
+        # one step past the last period: the kernel stops at that sample (mj_step1 done)
+        self._clock = Clock(self.n_samples * sim.ctrl_every + 1, 0.0, float(sim.dt),
+                            int(sim.ctrl_every), int(sim.log_every))
+        self._arm = sim.arm_record()
+        self._cmd = CommandRecord(self.u, Measurement(
+            np.zeros(n_j), np.zeros(n_j), np.zeros(n_c), np.zeros(n_c), np.zeros(n_c),
+            np.zeros(n_c)))
+        self._task = TaskRecord(np.asarray(sim.trajectory.kernel_params(), dtype=float),
+                                np.zeros((4, n_j)), float(sim.cfg.controller.gains.Lambda))
+        self._tel = np.zeros(0)
+        self._plant = sim.actuators.record  # views of the plant's state
+        b = self._buf
+        self._log = LogRecord(b.data, b.time_ns, b.col, b.tel_col, b.poses["body_xpos"],
+                              b.poses["body_xquat"], b.poses["site_xpos"])
+        self._sensors = sim.sensors
+        self._state = (0, PH_STEP1, 0.0)
+        self._warn0 = 0
+
+    def reset(self, sensor_seed: int | None = None) -> str | None:
+        """The initial state, run to the first sample; ``sensor_seed`` (default
+        ``sensors.seed``) seeds the sensor noise of this run."""
+        import dataclasses
+
+        sim = self.sim
+        sim._initialise()
+        scfg = sim.cfg.sensors if sensor_seed is None else \
+            dataclasses.replace(sim.cfg.sensors, seed=int(sensor_seed))
+        self._sensors = Sensors(scfg, 1.0 / sim.cfg.controller.rate, sim.n_j, sim.n_c)
+        sim.envelope.reset()
+        self._buf.rows = 0
+        self.u[:] = 0.0
+        mute_mujoco_warnings(sim.d)
+        self._warn0 = _warning_count(sim.d)
+        self._state = (0, PH_STEP1, float(sim.d.time))
+        self.sample = -1
+        return self._advance()
+
+    def step(self, u) -> str | None:
+        """Hold the valve commands ``u`` [V] for one controller period."""
+        if self.sample >= self.n_samples:
+            raise RuntimeError(f"the run ended at t = {self.t:g} s (simulation.duration): "
+                               "reset it first")
+        self.u[:] = u
+        return self._advance()
+
+    def _advance(self) -> str | None:
+        sim, buf, d = self.sim, self._buf, self.sim.d
+        k, phase, t = self._state
+        try:
+            while True:
+                code, k, phase, buf.rows, t = run_steps(
+                    k, phase, t, buf.rows, self._clock, self._arm, self._plant,
+                    self._cmd, self._task, None, None, None, self._tel, self._log)
+                self._state = (k, phase, t)
+                if abs(t - d.time) > 1e-6:  # MuJoCo's clock went its own way
+                    raise Diverged(f"MuJoCo's clock reads {d.time!r} s at t = {t:.6f} s "
+                                   "(its state was reset)")
+                _check_envelope(buf, sim.envelope, sim.arm, sim.actuators)
+                buf.rows = 0
+                if code == NEED_CONTROL:
+                    break
+            nw = _warning_count(d) - self._warn0
+            if nw > sim.envelope.max_warnings:
+                raise Diverged(f"MuJoCo reported {nw} warning(s) at t = {t:.3f} s "
+                               "(unstable or ill-posed simulation)")
+        except Diverged as e:
+            reason = str(e)
+        except (ArithmeticError, np.linalg.LinAlgError) as e:  # e.g. a division by zero
+            reason = f"numerical failure at t = {t:.4f} s ({type(e).__name__}: {e})"
+        else:
+            reason = None
+        arm, act = sim.arm, sim.actuators
+        self.t = t
+        self.sample += 1
+        self.q[:] = d.qpos[arm.qpos_adr]
+        # what the loop's sample saw (:func:`hydrocascade._loop.sample_state`): with the
+        # second-order coupling the velocities at the step's time, not MuJoCo's qvel
+        self.qdot[:] = self._arm.qdot
+        self.y[:] = d.actuator_length[arm.actuator_ids] - arm.l_min
+        self.ydot[:] = self._arm.ydot_s
+        sim.trajectory.evaluate(t, self.ref)
+        if reason is not None:
+            self.sample = self.n_samples  # nothing more to step
+            return reason
+        self.meas = meas = self._sensors.measure(self.q, self.qdot, act.p_a, act.p_b,
+                                                 self.y, self.ydot)
+        for dst, src in zip(self._cmd.meas, meas, strict=True):
+            dst[:] = src
+        return None
 
 
 def simulate(cfg: Config, **kw) -> RunResult:

@@ -32,12 +32,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import mujoco
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .base import JOINT_FIELDS, SCALAR_FIELDS, TOPICS, LogBlock, RunInfo
+from .base import LogBlock, RunInfo
 from .geometry import (
     BARREL_RADIUS,
     BARREL_RGBA,
@@ -48,10 +47,8 @@ from .geometry import (
     ROD_RGBA,
     CylinderDraw,
     Geom,
+    SceneGeometry,
     cylinder_segments,
-    cylinders,
-    frame_names,
-    geoms,
     quat_z_to,
     sample_rows,
     xyzw,
@@ -98,15 +95,34 @@ def series_path(topic: str, field: str, element: str | None = None) -> str:
 
 
 def _elements(field: str, info: RunInfo) -> list[str] | None:
-    if field in SCALAR_FIELDS:
+    table = info.fields
+    if field in table.scalar_fields:
         return None
-    return list(info.joint_names) if field in JOINT_FIELDS else list(info.cylinder_names)
+    return list(info.joint_names) if field in table.joint_fields else list(info.cylinder_names)
+
+
+def plots_for(info: RunInfo) -> list[tuple[str, list[tuple[str, str]]]]:
+    """The blueprint's plots for this run: those of :data:`PLOTS` with the fields the run
+    has, then one plot of the controller's other telemetry (its declared fields)."""
+    topics = info.fields.topics
+    out = []
+    shown = set()
+    for title, fields in PLOTS:
+        have = [(t, f) for t, f in fields if f in topics.get(t, {})]
+        if have:
+            out.append((title, have))
+            shown.update(have)
+    rest = [("/controller/state", f.name) for f in info.fields.telemetry
+            if ("/controller/state", f.name) not in shown]
+    if rest:
+        out.append(("Controller telemetry", rest))
+    return out
 
 
 def _series_styles(info: RunInfo) -> dict[str, tuple[str, tuple[int, int, int], float]]:
     """entity path -> (name, colour, width) for every series."""
     styles: dict[str, tuple[str, tuple[int, int, int], float]] = {}
-    for _title, fields in PLOTS:
+    for _title, fields in plots_for(info):
         pair = 0
         for idx, (topic, field) in enumerate(fields):
             light = (len(fields) > 1) and (idx % 2 == 1)
@@ -116,7 +132,7 @@ def _series_styles(info: RunInfo) -> dict[str, tuple[str, tuple[int, int, int], 
                 colour = _TAB20[(2 * (pair + j)) % 20 + (1 if light else 0)]
                 name = field if el is None else f"{field}[{el}]"
                 styles[series_path(topic, field, el)] = (name, colour, 1.5 if light else 2.0)
-    for topic, fields in TOPICS.items():
+    for topic, fields in info.fields.topics.items():
         for fi, field in enumerate(fields):
             for j, el in enumerate(_elements(field, info) or [None]):
                 path = series_path(topic, field, el)
@@ -126,20 +142,25 @@ def _series_styles(info: RunInfo) -> dict[str, tuple[str, tuple[int, int, int], 
     return styles
 
 
-def make_blueprint(info: RunInfo) -> rrb.Blueprint:
-    """The default blueprint: the 3D view beside the plots of :data:`PLOTS`."""
+def make_blueprint(info: RunInfo, geometry=None) -> rrb.Blueprint:
+    """The default blueprint: the 3D view (framing ``geometry.view``, the machine's
+    :func:`~hydrocascade.recorders.geometry.view_box`) beside the plots of :func:`plots_for`."""
     plots = []
-    for title, fields in PLOTS:
+    for title, fields in plots_for(info):
         contents = []
         for topic, field in fields:
             els = _elements(field, info)
             contents.append(f"+ {series_path(topic, field)}" + ("" if els is None else "/**"))
         plots.append(rrb.TimeSeriesView(origin="/", contents=contents, name=title,
                                         plot_legend=rrb.PlotLegend(visible=True)))
+    # look at the machine from the side (-y), framed by its size
+    centre, size = geometry.view if geometry is not None else ((0.35, 0.0, -0.15), 1.2)
+    centre = np.asarray(centre, dtype=float)
+    dist = 1.8 * size
     spatial = rrb.Spatial3DView(
         origin="/world", name="Arm",
-        eye_controls=rrb.EyeControls3D(position=(0.4, -3.0, 0.35), look_target=(0.35, 0.0, -0.15),
-                                       eye_up=(0.0, 0.0, 1.0)),
+        eye_controls=rrb.EyeControls3D(position=tuple(centre + (0.0, -dist, 0.12 * dist)),
+                                       look_target=tuple(centre), eye_up=(0.0, 0.0, 1.0)),
     )
     left = rrb.Vertical(spatial, rrb.TextLogView(origin="/run", name="Run"),
                         row_shares=[0.85, 0.15])
@@ -172,8 +193,9 @@ class RerunRecorder:
     """
 
     def __init__(self, path: str | Path, geometry_rate_hz: float | None = GEOMETRY_RATE_HZ,
-                 batch_seconds: float = 5.0) -> None:
+                 batch_seconds: float = 5.0, geometry: SceneGeometry | None = None) -> None:
         self.path = Path(path)
+        self.geometry = geometry  # None: from info.model_xml at open (needs MuJoCo)
         self.geometry_rate_hz = geometry_rate_hz
         self.batch_seconds = batch_seconds
         self._pend_t: list[np.ndarray] = []
@@ -196,16 +218,19 @@ class RerunRecorder:
     def open(self, info: RunInfo) -> None:
         if self._rec is not None or self._closed:
             raise RuntimeError(f"RerunRecorder({self.path}) is already open or closed")
-        model = mujoco.MjModel.from_xml_string(info.model_xml)
+        if self.geometry is None:
+            from .geometry import scene_geometry
+
+            self.geometry = scene_geometry(info)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         rec = rr.RecordingStream(APPLICATION_ID)
-        rec.save(self.path, default_blueprint=make_blueprint(info))
+        rec.save(self.path, default_blueprint=make_blueprint(info, self.geometry))
         self._rec = rec
         self._info = info
         rec.send_recording_name(f"{info.scenario} {info.created_utc}")
 
         rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        self._log_geometry(rec, model, info)
+        self._log_geometry(rec, self.geometry)
         rec.log("/run/config", rr.TextDocument(
             f"# {info.scenario}\n\nhydrocascade {info.version}, MuJoCo {info.mujoco_version}, "
             f"created {info.created_utc}, log rate {info.log_rate_hz:g} Hz\n\n"
@@ -215,7 +240,7 @@ class RerunRecorder:
 
         # series entities and their static styles
         styles = _series_styles(info)
-        for topic, fields in TOPICS.items():
+        for topic, fields in info.fields.topics.items():
             for field in fields:
                 els = _elements(field, info)
                 self._field_keys.append((topic, field))
@@ -228,17 +253,17 @@ class RerunRecorder:
                     rec.log(path, rr.SeriesLines(names=[name], colors=[colour], widths=[width]),
                             static=True)
 
-    def _log_geometry(self, rec: rr.RecordingStream, m: mujoco.MjModel, info: RunInfo) -> None:
-        frames = frame_names(m, info)
-        body_path = ["/world/fixed"] + [f"/world/{_part(frames[b])}" for b in range(1, m.nbody)]
-        self._bodies = [(b, body_path[b]) for b in range(1, m.nbody)]
-        for g in geoms(m):
+    def _log_geometry(self, rec: rr.RecordingStream, geo: SceneGeometry) -> None:
+        frames = geo.frames
+        body_path = ["/world/fixed"] + [f"/world/{_part(frames[b])}" for b in range(1, geo.nbody)]
+        self._bodies = [(b, body_path[b]) for b in range(1, geo.nbody)]
+        for g in geo.geoms:
             gpath = f"{body_path[g.body]}/{_part(g.name)}"
             rec.log(gpath, rr.Transform3D(translation=g.pos, quaternion=xyzw(g.quat)),
                     static=True)
             rec.log(gpath, self._primitive(g), static=True)
         # cylinders: the pivot sites and, from the tendon limits, barrel and rod lengths
-        self._cylinders = [(f"/world/cylinders/{_part(c.name)}", c) for c in cylinders(m, info)]
+        self._cylinders = [(f"/world/cylinders/{_part(c.name)}", c) for c in geo.cylinders]
         for cpath, _c in self._cylinders:
             rec.log(f"{cpath}/barrel", rr.Capsules3D.from_fields(
                 radii=[BARREL_RADIUS], colors=[BARREL_RGBA],
