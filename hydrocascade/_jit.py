@@ -11,8 +11,8 @@ step calls friction and hydraulics; the compiled loop calls all of them) would
 keep running stale code after one of those modules changed. Every kernel of this
 package is therefore cached under one stamp: the SHA-256 of the sources of all
 kernel modules (:data:`KERNEL_MODULES` and any module of the package or of its
-``controllers`` folder that uses ``@jit``). Editing any of them recompiles every kernel once. The cache goes
-where numba would put it: ``NUMBA_CACHE_DIR`` if set, else the package's
+``controllers`` folder that uses ``@jit``). Editing any of them recompiles every kernel
+once. The cache goes where numba would put it: ``NUMBA_CACHE_DIR`` if set, else the package's
 ``__pycache__`` if writable, else the user's cache directory.
 
 The first compile: with a cold cache (a fresh install, an edit of a kernel

@@ -40,7 +40,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..logfields import TOPICS as _TOPICS
-from ..logfields import field_kind
 
 if TYPE_CHECKING:  # numpy and the recorder types are imported when a block is handled:
     import numpy as np  # prestart() runs before them, so the child starts sooner
@@ -76,12 +75,14 @@ class RecorderProcessError(RuntimeError):
 
 
 def _layout(info: RunInfo) -> list[tuple[str, str, int | None]]:
-    """(topic, field, width or None for scalars) of every field, in the order sent."""
+    """(topic, field, width or None for scalars) of every field of the run's table
+    (``info.fields``: the fixed fields and its controller's telemetry), in the order sent."""
     nj, nc = len(info.joint_names), len(info.cylinder_names)
+    table = info.fields
     out = []
-    for topic, fields in _TOPICS.items():
+    for topic, fields in table.topics.items():
         for name in fields:
-            kind = field_kind(name)
+            kind = table.field_kind(name)
             out.append((topic, name, None if kind == "scalar" else nj if kind == "joint"
                         else nc))
     return out
