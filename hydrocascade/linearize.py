@@ -69,13 +69,22 @@ import numpy as np
 
 from . import hydraulics as hy
 from ._jit import jit
+from ._loop import arm_mobility, sample_state
 from .actuators import (
     A_A,
     A_B,
+    COUPLING_SECOND,
     FM_LUGRE,
     FM_NONE,
     FM_VISCOUS,
+    H_F0,
+    H_FF,
+    H_FH,
+    H_STEPS,
+    H_V,
+    H_Y,
     OUT_FF,
+    OUT_FH,
     OUT_FL,
     S0,
     TAU,
@@ -84,6 +93,7 @@ from .actuators import (
     U_MAX,
     ZBA,
     PlantRecord,
+    plant_commit,
     plant_step,
 )
 from .config import Config, ConfigError
@@ -99,13 +109,23 @@ SOURCES = ("run", "equilibrium")
 # sizes are compared
 _SCALE = {"qpos": 1e-3, "qvel": 1e-2, "p_a": 1e5, "p_b": 1e5, "u_s": 1.0, "z": 1e-5,
           "y_prev": 1e-3, "z_hat": 1e-5, "f_hd_prev": 10.0, "u": 1.0, "y": 1e-3,
-          "ydot": 1e-3, "f_L": 10.0}
+          "ydot": 1e-3, "f_L": 10.0, "torque": 1.0,
+          # the second-order coupling's memory of the last step (docs/timestep.md)
+          "qvel_prev": 1e-2, "y_last": 1e-3, "ydot_last": 1e-3, "f_H_rise": 10.0,
+          "f_f_rise": 10.0, "f_start": 10.0, "f_L_last": 10.0}
 _H_REL = 1e-5
+#: the first finite-difference step of the second-order coupling's maps: 4^_GROW x _H_REL
+_GROW = 3
 #: |z - 1| below which an eigenvalue is neutral: the bristles' anchor in presliding (z - y is
 #: conserved while they stick elastically), a sealed cylinder's oil content, ...: another
 #: equilibrium of the family, not a growing or decaying mode
 NEUTRAL_TOL = 1e-7
 _PLANT_VARS = ("p_a", "p_b", "u_s", "z", "y_prev")
+#: the second-order coupling's plant state besides _PLANT_VARS (per cylinder): the stroke at
+#: the last step, its rate over the last step, the rising halves of the hat-weighted f_H and
+#: f_f of the last step, the force at its start and the force it applied
+_HIST_VARS = ("y_last", "ydot_last", "f_H_rise", "f_f_rise", "f_start", "f_L_last")
+_HIST_COLS = (H_Y, H_V, H_FH, H_FF, H_F0)
 _CTRL_VARS = ("z_hat", "f_hd_prev")
 
 
@@ -116,10 +136,16 @@ class HoldLoop:
     Wraps a :class:`hydrocascade.sim.Simulation` whose state (MuJoCo's ``d``, the
     actuators' arrays and the cascade controller's record) is the state at the loop's step
     ``k`` (a controller sample, before ``mj_step1``). :meth:`advance` steps the loop exactly
-    as the compiled loop does (``mj_step1``; at a sample the ideal measurement and
-    :func:`~hydrocascade.controller.cascade_update`; :func:`~hydrocascade.actuators.plant_step`;
-    ``ctrl = f_L``; ``mj_step2``), with an optional joint torque (``qfrc_applied``) and valve
-    command offset: the small-signal runs that the linear model is checked against.
+    as the compiled loop does, with the same kernels (the disturbance and an optional joint
+    torque in ``qfrc_applied``; ``mj_step1``; at a sample
+    :func:`~hydrocascade._loop.sample_state`, the ideal measurement,
+    :func:`~hydrocascade.controller.cascade_update` and an optional valve command offset;
+    :func:`~hydrocascade._loop.arm_mobility`; :func:`~hydrocascade.actuators.plant_step`;
+    ``ctrl = f_L``; :func:`~hydrocascade.actuators.plant_commit`; ``mj_step2``): the
+    small-signal runs that the linear model is checked against. Either coupling
+    (``simulation.coupling``); with the second-order one the state also holds the plant's
+    memory of the last step (:data:`_HIST_VARS`) and MuJoCo's joint velocities of the step
+    before (``qvel_prev``).
     """
 
     def __init__(self, sim, k: int):
@@ -145,47 +171,75 @@ class HoldLoop:
         self.N = int(sim.ctrl_every)
         self.T = self.N * self.dt
         self.plant: PlantRecord = sim.actuators.record
+        #: the second-order coupling (``simulation.coupling = "second_order"``)
+        self.second = self.plant.coupling == COUPLING_SECOND
+        self.arm_rec = sim.arm_record()
         self.crec = ctrl.record
         self.nj, self.nc, self.nv = sim.n_j, sim.n_c, m.nv
         self.ids = np.asarray(self.arm.actuator_ids)
         self.qadr = np.asarray(self.arm.qpos_adr)
         self.vadr = np.asarray(self.arm.dof_adr)
+        #: the plant's variables per cylinder in the state, in order
+        self.plant_vars = _PLANT_VARS + (_HIST_VARS if self.second else ())
+        #: where the plant's variables start in the state (after qpos, qvel[, qvel_prev])
+        self.o_plant = (3 if self.second else 2) * self.nv
+        #: the length of the physics state xi (the state without the controller's)
+        self.n_xi = self.o_plant + len(self.plant_vars) * self.nc
 
     @property
     def t(self) -> float:
         return self.k * self.dt
 
+    def offset(self, var: str) -> int:
+        """Where the plant variable ``var`` (of :attr:`plant_vars`) starts in the state."""
+        return self.o_plant + self.plant_vars.index(var) * self.nc
+
     # ---------------------------------------------------------------- state vector
     def names(self) -> list[str]:
         """Names of the entries of :meth:`state` (qpos and qvel of every joint of the model,
-        then p_a, p_b, u_s, z, y_prev of each cylinder, then z_hat and f_Hd prev)."""
+        with the second-order coupling qvel_prev too, then each plant variable of every
+        cylinder, :attr:`plant_vars`, then z_hat and f_Hd prev)."""
         m = self.m
         joints = [m.joint(int(j)).name or f"joint{j}" for j in
                   np.argsort([m.jnt_qposadr[i] for i in range(m.njnt)])]
         cyl = list(self.arm.cylinder_names)
-        return ([f"q[{j}]" for j in joints] + [f"qdot[{j}]" for j in joints]
-                + [f"{v}[{c}]" for v in _PLANT_VARS for c in cyl]
+        arm = [f"q[{j}]" for j in joints] + [f"qdot[{j}]" for j in joints]
+        if self.second:
+            arm += [f"qvel_prev[{j}]" for j in joints]
+        return (arm + [f"{v}[{c}]" for v in self.plant_vars for c in cyl]
                 + [f"{v}[{c}]" for v in _CTRL_VARS for c in cyl])
 
     def kinds(self) -> list[str]:
         """The variable kind of each entry of :meth:`state` (``qpos``, ``p_a``, ...)."""
         nv, nc = self.nv, self.nc
-        return (["qpos"] * nv + ["qvel"] * nv + [v for v in _PLANT_VARS for _ in range(nc)]
+        arm = ["qpos"] * nv + ["qvel"] * nv + (["qvel_prev"] * nv if self.second else [])
+        return (arm + [v for v in self.plant_vars for _ in range(nc)]
                 + [v for v in _CTRL_VARS for _ in range(nc)])
 
+    def scales(self, steps: bool = True) -> np.ndarray:
+        """The natural scale of each entry of :meth:`state`: of its finite-difference steps
+        (``_H_REL`` of it; ``steps``) or of its values. The stroke of the last step enters
+        the step as a velocity, (y - y_last) / dt: its steps are dt times the velocities'
+        (a step of the stroke's own scale would move the velocity by a hundred times the
+        arm's speed in a hold)."""
+        dt = self.dt
+        return np.array([_SCALE["ydot"] * dt if (steps and k == "y_last") else _SCALE[k]
+                         for k in self.kinds()])
+
+    def xi(self) -> np.ndarray:
+        """The physics state: the first :attr:`n_xi` entries of :meth:`state`."""
+        return _get_xi(self.d, self.plant, self.second)
+
     def state(self) -> np.ndarray:
-        p, s = self.plant, self.crec.state
-        return np.concatenate([self.d.qpos, self.d.qvel, p.p_a, p.p_b, p.u_s, p.z, p.y_prev,
-                               s.z_hat, s.f_hd_prev])
+        s = self.crec.state
+        return np.concatenate([self.xi(), s.z_hat, s.f_hd_prev])
 
     def set_state(self, x: np.ndarray) -> None:
-        nv, nc = self.nv, self.nc
         x = np.asarray(x, dtype=float)
-        self.d.qpos[:] = x[:nv]
-        self.d.qvel[:] = x[nv:2 * nv]
-        p, s = self.plant, self.crec.state
-        o = 2 * nv
-        for arr in (p.p_a, p.p_b, p.u_s, p.z, p.y_prev, s.z_hat, s.f_hd_prev):
+        _set_xi(self.d, self.plant, self.second, x[:self.n_xi])
+        s = self.crec.state
+        o, nc = self.n_xi, self.nc
+        for arr in (s.z_hat, s.f_hd_prev):
             arr[:] = x[o:o + nc]
             o += nc
         s.first[0] = 0
@@ -199,36 +253,35 @@ class HoldLoop:
         ``du``: (n_cylinders,) V added to every valve command the controller computes;
         ``record(loop, i)``: called after each physics step i (0-based) of the stretch.
         """
-        m, d, plant, crec = self.m, self.d, self.plant, self.crec
-        nc, N, dt = self.nc, self.N, self.dt
+        m, d, plant, crec, arm = self.m, self.d, self.plant, self.crec, self.arm_rec
+        N, dt = self.N, self.dt
         ids, l_min = self.ids, self.arm.l_min
-        y, ydot = np.zeros(nc), np.zeros(nc)
         u = crec.state.u
-        saved = d.qfrc_applied.copy()
-        if torque is not None:
-            d.qfrc_applied[self.vadr] += np.asarray(torque, dtype=float)
-        try:
-            step = 0
-            for _ in range(int(periods)):
-                for i in range(N):
-                    mujoco.mj_step1(m, d)
-                    if i == 0:
-                        cascade_update(self.t, d.qpos[self.qadr].copy(),
-                                       d.qvel[self.vadr].copy(), plant.p_a.copy(),
-                                       plant.p_b.copy(), crec)
-                        if du is not None:
-                            u += np.asarray(du, dtype=float)
-                    y[:] = d.actuator_length[ids] - l_min
-                    ydot[:] = d.actuator_velocity[ids]
-                    plant_step(y, ydot, u, dt, plant)
-                    d.ctrl[ids] = plant.out[:, OUT_FL]
-                    mujoco.mj_step2(m, d)
-                    self.k += 1
-                    if record is not None:
-                        record(self, step)
-                    step += 1
-        finally:
-            d.qfrc_applied[:] = saved
+        tq = np.zeros(self.nj) if torque is None else np.asarray(torque, dtype=float)
+        step = 0
+        for _ in range(int(periods)):
+            for i in range(N):
+                _applied(d, arm, self.vadr, self.t, tq)
+                mujoco.mj_step1(m, d)
+                if i == 0:
+                    sample_state(arm, plant, dt)
+                    cascade_update(self.t, d.qpos[self.qadr].copy(), arm.qdot.copy(),
+                                   plant.p_a.copy(), plant.p_b.copy(), crec)
+                    if du is not None:
+                        u += np.asarray(du, dtype=float)
+                arm.y[:] = d.actuator_length[ids] - l_min
+                arm.ydot[:] = d.actuator_velocity[ids]
+                arm_mobility(arm, plant, dt)
+                plant_step(arm.y, arm.ydot, u, dt, plant)
+                plant.qv[:] = d.qvel
+                d.ctrl[ids] = plant.out[:, OUT_FL]
+                plant_commit(plant)
+                mujoco.mj_step2(m, d)
+                self.k += 1
+                if record is not None:
+                    record(self, step)
+                step += 1
+        _applied(d, arm, self.vadr, self.t, np.zeros(self.nj))
 
     def copy_state(self) -> dict:
         """Everything :meth:`restore` needs to come back to this state (MuJoCo's full
@@ -238,20 +291,58 @@ class HoldLoop:
         spec = mujoco.mjtState.mjSTATE_INTEGRATION
         st = np.zeros(mujoco.mj_stateSize(m, spec))
         mujoco.mj_getState(m, d, st, spec)
-        p, s = self.plant, self.crec.state
-        return {"mj": st, "k": self.k, "out": p.out.copy(),
-                "arrays": [a.copy() for a in (p.p_a, p.p_b, p.u_s, p.z, p.y_prev, s.first,
-                                              s.z_hat, s.f_hat, s.f_hd_prev, s.rate, s.u)]}
+        return {"mj": st, "k": self.k,
+                "arrays": [a.copy() for a in self._arrays()]}
 
     def restore(self, snap: dict) -> None:
         m, d = self.m, self.d
         mujoco.mj_setState(m, d, snap["mj"], mujoco.mjtState.mjSTATE_INTEGRATION)
         self.k = snap["k"]
-        p, s = self.plant, self.crec.state
-        p.out[:] = snap["out"]
-        for a, b in zip((p.p_a, p.p_b, p.u_s, p.z, p.y_prev, s.first, s.z_hat, s.f_hat,
-                         s.f_hd_prev, s.rate, s.u), snap["arrays"], strict=True):
+        for a, b in zip(self._arrays(), snap["arrays"], strict=True):
             a[:] = b
+
+    def _arrays(self) -> tuple:
+        p, s = self.plant, self.crec.state
+        return (p.p_a, p.p_b, p.u_s, p.z, p.y_prev, p.out, p.hist, p.end, p.mob, p.mob_q,
+                p.qv, p.contact, s.first, s.z_hat, s.f_hat, s.f_hd_prev, s.rate, s.u,
+                s.theta)
+
+
+def _applied(d, arm, vadr, t: float, torque: np.ndarray) -> None:
+    """``qfrc_applied`` before a step at t, as the compiled loop sets it (the disturbance
+    ``push`` while it acts), plus ``torque`` on the driven joints."""
+    d.qfrc_applied[:] = 0.0
+    if arm.push_t0 <= t < arm.push_t1:
+        d.qfrc_applied[vadr] = arm.push
+    d.qfrc_applied[vadr] += torque
+
+
+def _get_xi(d, plant: PlantRecord, second: bool) -> np.ndarray:
+    parts = [d.qpos, d.qvel]
+    if second:
+        parts.append(plant.qv)
+    parts += [plant.p_a, plant.p_b, plant.u_s, plant.z, plant.y_prev]
+    if second:
+        parts += [plant.hist[:, c] for c in _HIST_COLS] + [plant.out[:, OUT_FL]]
+    return np.concatenate(parts)
+
+
+def _set_xi(d, plant: PlantRecord, second: bool, x: np.ndarray) -> None:
+    nv, nc = d.qpos.shape[0], plant.p_a.shape[0]
+    d.qpos[:] = x[:nv]
+    d.qvel[:] = x[nv:2 * nv]
+    o = 2 * nv
+    if second:
+        plant.qv[:] = x[o:o + nv]
+        o += nv
+    for arr in (plant.p_a, plant.p_b, plant.u_s, plant.z, plant.y_prev):
+        arr[:] = x[o:o + nc]
+        o += nc
+    if second:
+        for c in _HIST_COLS:
+            plant.hist[:, c] = x[o:o + nc]
+            o += nc
+        plant.out[:, OUT_FL] = x[o:o + nc]
 
 
 def hold_time(cfg: Config, n_joints: int | None = None) -> float:
@@ -365,6 +456,20 @@ def _set_equilibrium(loop: HoldLoop, friction_load) -> None:
     act.out[:, OUT_FF] = load
     act.out[:, OUT_FL] -= load
     d.ctrl[arm.actuator_ids] = act.out[:, OUT_FL]
+    if loop.second:
+        # the second-order coupling's memory of a last step at rest: the stroke and no
+        # rate, half of each constant force in the hat's rising half, the force at its start
+        # the one applied; and MuJoCo's velocity of the step before (zero)
+        act.hist[:, H_Y] = y
+        act.hist[:, H_V] = 0.0
+        act.hist[:, H_FH] = 0.5 * act.out[:, OUT_FH]
+        act.hist[:, H_FF] = 0.5 * act.out[:, OUT_FF]
+        act.hist[:, H_F0] = act.out[:, OUT_FL]
+        act.hist[:, H_STEPS] = 1.0
+        act.qv[:] = 0.0
+        act.contact[:] = 0.0
+        arm_mobility(loop.arm_rec, loop.plant, loop.dt)  # the mobility at this pose
+        d.qfrc_applied[:] = 0.0
     st = ctrl.record.state
     sig0 = ctrl.fric[0, :, S0]
     st.z_hat[:] = np.where(ctrl.fmode >= FM_LUGRE, load / sig0, 0.0)
@@ -463,28 +568,44 @@ class Discontinuity(ConfigError):
 
 def _jacobian(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, in_scale: np.ndarray,
               out_scale: np.ndarray, in_names: Sequence[str], out_names: Sequence[str],
-              what: str) -> np.ndarray:
-    """Central-difference Jacobian of f at x0, each column checked at h and h/4."""
+              what: str, grow: int = 0) -> np.ndarray:
+    """Central-difference Jacobian of f at x0, each column checked at h and h/4.
+
+    The first step is 4^grow times the natural one (``_H_REL`` of the input's scale):
+    ``grow`` > 0 for a map whose outputs carry round-off far above their own epsilon (the
+    second-order coupling's whole physics step: a pressure is the bulk modulus times
+    logarithms of volume ratios, 1e-6 Pa of round-off on 1e7 Pa), whose smallest steps
+    would compare noise; a kink close to the point still makes the larger steps disagree,
+    and the steps then shrink as without ``grow``. Entries below 1e-7 of the natural ratio
+    (output scale over input scale) count as zero; with ``grow`` also those below 1e-6 of
+    the column's largest entry in that measure (a difference quotient over the step, such
+    as the stroke's rate over the last step, carries round-off of eps y / dt)."""
     f0 = np.asarray(f(x0), dtype=float)
     J = np.zeros((f0.size, x0.size))
+
+    def floor(j, col):
+        ratio = out_scale / in_scale[j]
+        if not grow:
+            return 1e-7 * ratio
+        return max(1e-7, 1e-6 * float(np.max(np.abs(col) / ratio))) * ratio
+
     for j in range(x0.size):
-        h = _H_REL * in_scale[j]
+        h = _H_REL * in_scale[j] * 4.0 ** grow
         cols = []
-        for _ in range(5):
+        for _ in range(5 + grow):
             xp, xm = x0.copy(), x0.copy()
             xp[j] += h
             xm[j] -= h
             cols.append((np.asarray(f(xp)) - np.asarray(f(xm))) / (xp[j] - xm[j]))
             if len(cols) > 1:
                 col, prev = cols[-1], cols[-2]
-                tol = 1e-4 * np.maximum(np.abs(col), np.abs(prev)) + 1e-7 * out_scale / in_scale[j]
+                tol = 1e-4 * np.maximum(np.abs(col), np.abs(prev)) + floor(j, prev)
                 if not np.any(np.abs(col - prev) > tol):
                     break
             h *= 0.25
         else:
             col, prev = cols[-1], cols[-2]
-            i = int(np.argmax(np.abs(col - prev) / (1e-7 * out_scale / in_scale[j]
-                                                    + 1e-4 * np.abs(col))))
+            i = int(np.argmax(np.abs(col - prev) / (floor(j, prev) + 1e-4 * np.abs(col))))
             raise Discontinuity(
                 f"the {what} is not differentiable at the operating point: d {out_names[i]} / "
                 f"d {in_names[j]} is {cols[0][i]:.4g}, {cols[1][i]:.4g}, ... {col[i]:.4g} for "
@@ -499,10 +620,7 @@ def _jacobian(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, in_scale: n
 def _plant_map(loop: HoldLoop, reg: Regime):
     """(y, ydot, u, w) -> (w', f_L) of one physics step, on copies of the plant's state."""
     nc = loop.nc
-    base = loop.plant
-    rec = PlantRecord(base.nsub, np.zeros(nc), np.zeros(nc), np.zeros(nc), np.zeros(nc),
-                      np.zeros(nc), reg.plant_cyl, reg.plant_fric, base.pdep, reg.plant_fmode,
-                      np.zeros((nc, 4)))
+    rec = _plant_copy(loop.plant, reg)
     dt = loop.dt
 
     def f(v: np.ndarray) -> np.ndarray:
@@ -525,7 +643,8 @@ def _controller_map(loop: HoldLoop, reg: Regime):
     base = loop.crec
     s = base.state
     st = CascadeState(np.zeros(1, dtype=s.first.dtype), s.z_hat.copy(), s.f_hat.copy(),
-                      s.f_hd_prev.copy(), s.rate.copy(), s.u.copy(), s.work.copy())
+                      s.f_hd_prev.copy(), s.rate.copy(), s.u.copy(), s.work.copy(),
+                      s.theta.copy())
     tel = TelemetryRecord(*(a.copy() for a in base.tel))
     rec = base._replace(params=base.params._replace(cyl=reg.ctrl_cyl, fric=reg.ctrl_fric),
                         state=st, tel=tel)
@@ -813,7 +932,10 @@ def _step_matrices(P, A_arm, B_arm, Jy, nv: int, nc: int):
 
 def _lag_free(P: dict, r: int):
     """S, S_u with cylinder r's spool lag removed (its rows of the plant's Jacobian from the
-    lag-free one; every cylinder's plant step is its own)."""
+    lag-free one; every cylinder's plant step is its own; the second-order coupling: the
+    whole step differentiated with that cylinder's lag set to 0)."""
+    if "lag_free" in P:
+        return P["lag_free"][r]
     nc = len(P["cylinders"])
     rows = [v * nc + r for v in range(6)]
     Pm = P["P"].copy()
@@ -945,25 +1067,46 @@ def _build(loop: HoldLoop, reg: Regime) -> LinearModel:
     x_full = loop.state()
     names, kinds = loop.names(), loop.kinds()
     plant0 = loop.plant
+    n = loop.n_xi
     # the operating point in the regime's coordinates (the open branch: same opening)
     u_s = _map_spool(plant0.u_s, plant0.cyl, reg.plant_cyl) if reg.valve == "open" else \
         plant0.u_s.copy()
     x_op = x_full.copy()
-    o = 2 * nv + 2 * nc
-    x_op[o:o + nc] = u_s
+    o_us = loop.offset("u_s")
+    x_op[o_us:o_us + nc] = u_s
     x_arm = x_op[:2 * nv]
-    w_op = x_op[2 * nv:2 * nv + 5 * nc]
-    c_op = x_op[2 * nv + 5 * nc:]
+    xi_op = x_op[:n]
+    c_op = x_op[n:]
+    cyl_names = list(loop.arm.cylinder_names)
+    joint_names = list(loop.arm.joint_names)
+    nm = 2 * nj + 2 * nc
+    Jy, yv = _strokes_jacobian(loop, x_arm)
+    # the measurement: what the sensors see at the sample, M its Jacobian in xi
+    if loop.second:
+        meas = _measurement_map(loop)
+        m_op = meas(xi_op)
+        m_names = ([f"q[{j}]" for j in joint_names] + [f"qdot[{j}]" for j in joint_names]
+                   + [f"p_a[{c}]" for c in cyl_names] + [f"p_b[{c}]" for c in cyl_names])
+        m_sc = np.array([_SCALE["qpos"]] * nj + [_SCALE["qvel"]] * nj
+                        + [_SCALE["p_a"]] * 2 * nc)
+        M = _jacobian(meas, xi_op, loop.scales()[:n], m_sc,
+                      names[:n], m_names, "measurement", grow=_GROW)
+    else:
+        w_op = x_op[2 * nv:2 * nv + 5 * nc]
+        m_op = np.concatenate([x_arm[loop.qadr], x_arm[nv + loop.vadr], w_op[:nc],
+                               w_op[nc:2 * nc]])
+        M = np.zeros((nm, n))
+        for j in range(nj):
+            M[j, loop.qadr[j]] = 1.0
+            M[nj + j, nv + loop.vadr[j]] = 1.0
+        for i in range(nc):
+            M[2 * nj + i, 2 * nv + i] = 1.0
+            M[2 * nj + nc + i, 2 * nv + nc + i] = 1.0
     # the controller's command at the point (held over the period): its map at the state
     cmap = _controller_map(loop, reg)
-    Jy, yv = _strokes_jacobian(loop, x_arm)
-    m_op = np.concatenate([x_arm[loop.qadr], x_arm[nv + loop.vadr], w_op[:nc],
-                           w_op[nc:2 * nc]])
     cin = np.concatenate([m_op, c_op])
     cout = cmap(cin)
     u_op = cout[:nc]
-    cyl_names = list(loop.arm.cylinder_names)
-    joint_names = list(loop.arm.joint_names)
     c_in_names = ([f"q[{j}]" for j in joint_names] + [f"qdot[{j}]" for j in joint_names]
                   + [f"p_a[{c}]" for c in cyl_names] + [f"p_b[{c}]" for c in cyl_names]
                   + [f"{v}[{c}]" for v in _CTRL_VARS for c in cyl_names])
@@ -974,50 +1117,60 @@ def _build(loop: HoldLoop, reg: Regime) -> LinearModel:
     c_out_sc = np.array([_SCALE["u"]] * nc + [_SCALE["z_hat"]] * nc
                         + [_SCALE["f_hd_prev"]] * nc)
     Kc_all = _jacobian(cmap, cin, c_in_sc, c_out_sc, c_in_names, c_out_names, "controller")
-    nm = 2 * nj + 2 * nc
     Km, Kc = Kc_all[:nc, :nm], Kc_all[:nc, nm:]
     Xm, Xc = Kc_all[nc:, :nm], Kc_all[nc:, nm:]
 
-    def plant_parts(reg_p: Regime, u_s_op: np.ndarray):
-        pmap = _plant_map(loop, reg_p)
-        w = w_op.copy()
-        w[2 * nc:3 * nc] = u_s_op
-        pin = np.concatenate([yv, u_op, w])
-        p_in_names = ([f"y[{c}]" for c in cyl_names] + [f"ydot[{c}]" for c in cyl_names]
-                      + [f"u[{c}]" for c in cyl_names] + names[2 * nv:2 * nv + 5 * nc])
-        p_in_sc = np.array([_SCALE["y"]] * nc + [_SCALE["ydot"]] * nc + [_SCALE["u"]] * nc
-                           + [_SCALE[k] for k in kinds[2 * nv:2 * nv + 5 * nc]])
-        p_out_names = names[2 * nv:2 * nv + 5 * nc] + [f"f_L[{c}]" for c in cyl_names]
-        p_out_sc = np.array([_SCALE[k] for k in kinds[2 * nv:2 * nv + 5 * nc]]
-                            + [_SCALE["f_L"]] * nc)
-        P = _jacobian(pmap, pin, p_in_sc, p_out_sc, p_in_names, p_out_names, "plant")
-        fL = pmap(pin)[5 * nc:]
-        return P, fL
+    parts = {}
+    if loop.second:
+        # one physics step of the whole loop, differentiated as it is (the coupling's
+        # prediction, sub-steps and hat-weighted force have no separate arm and plant)
+        S, Su, St = _step_jacobians(loop, reg, xi_op, u_op)
+        parts["lag_free"] = []
+        for r in range(nc):
+            reg0 = dataclasses.replace(reg, plant_cyl=reg.plant_cyl.copy())
+            reg0.plant_cyl[r, TAU] = 0.0
+            parts["lag_free"].append(_step_jacobians(loop, reg0, xi_op, u_op)[:2])
+        actual = _regime(loop, "actual", "actual", "auto", None)
+        f_L_act = _step_map(loop, actual)(np.concatenate(
+            [x_full[:n], loop.crec.state.u, np.zeros(nj)]))[n - nc:n]
+        fL_reg = _step_map(loop, reg)(np.concatenate([xi_op, u_op, np.zeros(nj)]))[n - nc:n]
+    else:
+        w_op = x_op[2 * nv:2 * nv + 5 * nc]
 
-    P, fL_reg = plant_parts(reg, u_s)
-    # the arm at the force that acts at the point (the actual plant's f_L)
-    actual = _regime(loop, "actual", "actual", "auto", None)
-    f_L_act = _plant_map(loop, actual)(np.concatenate(
-        [yv, loop.crec.state.u, x_full[2 * nv:2 * nv + 5 * nc]]))[5 * nc:]
-    A_arm, B_arm, B_tau = _arm_jacobians(loop, x_arm, f_L_act)
+        def plant_parts(reg_p: Regime, u_s_op: np.ndarray):
+            pmap = _plant_map(loop, reg_p)
+            w = w_op.copy()
+            w[2 * nc:3 * nc] = u_s_op
+            pin = np.concatenate([yv, u_op, w])
+            p_in_names = ([f"y[{c}]" for c in cyl_names] + [f"ydot[{c}]" for c in cyl_names]
+                          + [f"u[{c}]" for c in cyl_names] + names[2 * nv:2 * nv + 5 * nc])
+            p_in_sc = np.array([_SCALE["y"]] * nc + [_SCALE["ydot"]] * nc
+                               + [_SCALE["u"]] * nc
+                               + [_SCALE[k] for k in kinds[2 * nv:2 * nv + 5 * nc]])
+            p_out_names = names[2 * nv:2 * nv + 5 * nc] + [f"f_L[{c}]" for c in cyl_names]
+            p_out_sc = np.array([_SCALE[k] for k in kinds[2 * nv:2 * nv + 5 * nc]]
+                                + [_SCALE["f_L"]] * nc)
+            P = _jacobian(pmap, pin, p_in_sc, p_out_sc, p_in_names, p_out_names, "plant")
+            fL = pmap(pin)[5 * nc:]
+            return P, fL
 
-    S, Su = _step_matrices(P, A_arm, B_arm, Jy, nv, nc)
-    St = np.concatenate([B_tau, np.zeros((5 * nc, nj))])
-    # the plant without the spool lag, for the describing function's linear block
-    reg0 = dataclasses.replace(reg, plant_cyl=reg.plant_cyl.copy())
-    reg0.plant_cyl[:, TAU] = 0.0
-    P0, _ = plant_parts(reg0, u_s)
+        P, fL_reg = plant_parts(reg, u_s)
+        # the arm at the force that acts at the point (the actual plant's f_L)
+        actual = _regime(loop, "actual", "actual", "auto", None)
+        f_L_act = _plant_map(loop, actual)(np.concatenate(
+            [yv, loop.crec.state.u, x_full[2 * nv:2 * nv + 5 * nc]]))[5 * nc:]
+        A_arm, B_arm, B_tau = _arm_jacobians(loop, x_arm, f_L_act)
+
+        S, Su = _step_matrices(P, A_arm, B_arm, Jy, nv, nc)
+        St = np.concatenate([B_tau, np.zeros((5 * nc, nj))])
+        # the plant without the spool lag, for the describing function's linear block
+        reg0 = dataclasses.replace(reg, plant_cyl=reg.plant_cyl.copy())
+        reg0.plant_cyl[:, TAU] = 0.0
+        P0, _ = plant_parts(reg0, u_s)
+        parts.update({"P": P, "P0": P0, "A_arm": A_arm, "B_arm": B_arm, "Jy": Jy})
     N = loop.N
     SN, G = _lift(S, Su, N)
     _, Gt = _lift(S, St, N)
-    n = SN.shape[0]
-    M = np.zeros((nm, n))
-    for j in range(nj):
-        M[j, loop.qadr[j]] = 1.0
-        M[nj + j, nv + loop.vadr[j]] = 1.0
-    for i in range(nc):
-        M[2 * nj + i, 2 * nv + i] = 1.0
-        M[2 * nj + nc + i, 2 * nv + nc + i] = 1.0
     ncs = 2 * nc
     A = np.zeros((n + ncs, n + ncs))
     A[:n, :n] = SN + G @ Km @ M
@@ -1029,13 +1182,15 @@ def _build(loop: HoldLoop, reg: Regime) -> LinearModel:
     B[:n, nj:] = G
     # outputs: driven joints' angles, p_a, p_b, f_H, the controller's commands
     Cq = np.concatenate([M[:nj], np.zeros((nj, ncs))], axis=1)
+    o_pa, o_pb = loop.offset("p_a"), loop.offset("p_b")
     Cp = np.zeros((2 * nc, n + ncs))
-    Cp[:, 2 * nv:2 * nv + 2 * nc] = np.eye(2 * nc)
+    Cp[:nc, o_pa:o_pa + nc] = np.eye(nc)
+    Cp[nc:, o_pb:o_pb + nc] = np.eye(nc)
     Af, Ab = plant0.cyl[:, A_A], plant0.cyl[:, A_B]
     Cf = np.zeros((nc, n + ncs))
     for i in range(nc):
-        Cf[i, 2 * nv + i] = Af[i]
-        Cf[i, 2 * nv + nc + i] = -Ab[i]
+        Cf[i, o_pa + i] = Af[i]
+        Cf[i, o_pb + i] = -Ab[i]
     Cu = np.concatenate([Km @ M, Kc], axis=1)
     C = np.concatenate([Cq, Cp, Cf, Cu])
     D = np.zeros((C.shape[0], nj + nc))
@@ -1057,19 +1212,97 @@ def _build(loop: HoldLoop, reg: Regime) -> LinearModel:
                                             plant0.cyl[i, U_HI], plant0.cyl[i, U_MAX]))
                          for i in range(nc)],
              "ydot": yv[nc:].tolist(), "f_L": f_L_act.tolist(),
-             "drift_per_period": drift}
+             "drift_per_period": drift,
+             "coupling": "second_order" if loop.second else "first_order",
+             "timestep": loop.dt, "hydraulic_substeps": int(plant0.nsub)}
     regime = {"valve": reg.valve, "friction": reg.friction, "direction": reg.direction,
               "spool_time_constant": reg.plant_cyl[:, TAU].tolist(), "notes": reg.notes}
-    parts = {"S": S, "Su": Su, "P": P, "P0": P0, "A_arm": A_arm, "B_arm": B_arm, "Jy": Jy,
-             "nv": nv, "St": St, "N": N, "M": M, "Km": Km, "Kc": Kc, "Xm": Xm, "Xc": Xc,
-             "keep": keep, "cylinders": cyl_names, "joints": joint_names,
-             "physics_dt": loop.dt, "x_op": x_op, "u_op": u_op, "regime": reg,
-             "f_L_regime": fL_reg, "orig_cyl": plant0.cyl.copy(),
-             "orig_ctrl_cyl": loop.crec.params.cyl.copy(),
-             "jbar": Jy[:nc, :nv][:, loop.vadr]}
+    parts.update({"S": S, "Su": Su, "nv": nv, "St": St, "N": N, "M": M, "Km": Km, "Kc": Kc,
+                  "Xm": Xm, "Xc": Xc, "keep": keep, "cylinders": cyl_names,
+                  "joints": joint_names, "physics_dt": loop.dt, "nsub": int(plant0.nsub),
+                  "x_op": x_op, "u_op": u_op, "regime": reg, "f_L_regime": fL_reg,
+                  "orig_cyl": plant0.cyl.copy(),
+                  "orig_ctrl_cyl": loop.crec.params.cyl.copy(),
+                  "jbar": Jy[:nc, :nv][:, loop.vadr]})
     ks = np.array(keep)
     return LinearModel(A[np.ix_(ks, ks)], B[ks], C[:, ks], D, loop.T,
                        [names[i] for i in keep], inputs, outputs, point, regime, pruned, parts)
+
+
+def _plant_copy(base: PlantRecord, reg: Regime | None = None) -> PlantRecord:
+    """A copy of the plant's record (every array), with the regime's tables."""
+    rec = PlantRecord(*(a.copy() if isinstance(a, np.ndarray) else a for a in base))
+    if reg is not None:
+        rec = rec._replace(cyl=reg.plant_cyl.copy(), fric=reg.plant_fric.copy(),
+                           fmode=reg.plant_fmode.copy())
+    return rec
+
+
+def _step_map(loop: HoldLoop, reg: Regime):
+    """(xi, u, torque) -> xi' of one physics step of the loop with u held (the second-order
+    coupling: the compiled loop's kernels, in its order), on a copy of MuJoCo's data and of
+    the plant's record with the regime's tables. The arm's mobility the last step left in the
+    record (what the sensors' velocity uses) is the operating point's."""
+    m = loop.m
+    d = mujoco.MjData(m)
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    st0 = _full_state(loop)
+    rec = _plant_copy(loop.plant, reg)
+    arm = loop.sim.arm_record(d)
+    n, nc, dt, t = loop.n_xi, loop.nc, loop.dt, loop.t
+    ids, l_min, vadr = loop.ids, loop.arm.l_min, loop.vadr
+
+    def f(v: np.ndarray) -> np.ndarray:
+        mujoco.mj_setState(m, d, st0, spec)
+        _set_xi(d, rec, True, v[:n])
+        u = np.ascontiguousarray(v[n:n + nc])
+        _applied(d, arm, vadr, t, v[n + nc:])
+        mujoco.mj_step1(m, d)
+        arm.y[:] = d.actuator_length[ids] - l_min
+        arm.ydot[:] = d.actuator_velocity[ids]
+        arm_mobility(arm, rec, dt)
+        plant_step(arm.y, arm.ydot, u, dt, rec)
+        rec.qv[:] = d.qvel
+        d.ctrl[ids] = rec.out[:, OUT_FL]
+        plant_commit(rec)
+        mujoco.mj_step2(m, d)
+        return _get_xi(d, rec, True)
+    return f
+
+
+def _step_jacobians(loop: HoldLoop, reg: Regime, xi_op: np.ndarray, u_op: np.ndarray):
+    """S, S_u, S_tau of one physics step (:func:`_step_map`) at (xi_op, u_op, no torque)."""
+    n, nc, nj = loop.n_xi, loop.nc, loop.nj
+    names = loop.names()[:n]
+    cyl, joints = list(loop.arm.cylinder_names), list(loop.arm.joint_names)
+    x0 = np.concatenate([xi_op, u_op, np.zeros(nj)])
+    sc = loop.scales(steps=False)[:n]
+    in_sc = np.concatenate([loop.scales()[:n], [_SCALE["u"]] * nc, [_SCALE["torque"]] * nj])
+    in_names = names + [f"u[{c}]" for c in cyl] + [f"torque[{j}]" for j in joints]
+    J = _jacobian(_step_map(loop, reg), x0, in_sc, sc, in_names, names, "physics step",
+                  grow=_GROW)
+    return J[:, :n], J[:, n:n + nc], J[:, n + nc:]
+
+
+def _measurement_map(loop: HoldLoop):
+    """xi -> (q, qdot, p_a, p_b): what the ideal sensors measure at a sample (after
+    ``mj_step1``, :func:`hydrocascade._loop.sample_state`), on copies. The arm's mobility
+    of the last step is the operating point's."""
+    m = loop.m
+    d = mujoco.MjData(m)
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    st0 = _full_state(loop)
+    rec = _plant_copy(loop.plant)
+    arm = loop.sim.arm_record(d)
+    dt, qadr = loop.dt, loop.qadr
+
+    def f(xi: np.ndarray) -> np.ndarray:
+        mujoco.mj_setState(m, d, st0, spec)
+        _set_xi(d, rec, True, xi)
+        mujoco.mj_step1(m, d)
+        sample_state(arm, rec, dt)
+        return np.concatenate([d.qpos[qadr], arm.qdot, rec.p_a, rec.p_b])
+    return f
 
 
 def _prune(A: np.ndarray, names: list[str]):
@@ -1103,20 +1336,24 @@ def _drift(loop: HoldLoop) -> dict:
 
 # ------------------------------------------------------------ the describing function
 @jit
-def _valve_chain(xc, T_steps, dt, tau, u_lo, u_hi, u_max, c_lo, c_hi, c_max, u_s0, out,
-                 cmd):
+def _valve_chain(xc, T_steps, dt, nsub, tau, u_lo, u_hi, u_max, c_lo, c_hi, c_max, u_s0,
+                 out, cmd):
     """The valve chain of one cylinder, driven by the held demanded openings xc[k]:
     the controller's dead-zone inverse (c_*) into cmd[k], the spool lag and the plant's
     overlap (u_*); out[k * T_steps + i] = the opening over physics step i of period k (the
-    mean the flows see, :func:`hydrocascade.hydraulics.mean_opening`). Returns the final
-    spool voltage."""
+    mean the flows see over its ``nsub`` hydraulic sub-steps,
+    :func:`hydrocascade.hydraulics.mean_opening`). Returns the final spool voltage."""
     us = u_s0
+    h = dt / nsub
     for k in range(xc.shape[0]):
         u = hy.dead_zone_inverse(xc[k], c_lo, c_hi, c_max)
         cmd[k] = u
         for i in range(T_steps):
-            out[k * T_steps + i] = hy.mean_opening(us, u, dt, tau, u_lo, u_hi, u_max)
-            us = hy.spool_step(us, u, dt, tau)
+            x = 0.0
+            for _ in range(nsub):
+                x += hy.mean_opening(us, u, h, tau, u_lo, u_hi, u_max)
+                us = hy.spool_step(us, u, h, tau)
+            out[k * T_steps + i] = x / nsub
     return us
 
 
@@ -1149,8 +1386,9 @@ def valve_describing_function(model: LinearModel, amplitude: float, omega: float
     out = np.zeros(xc.size * N)
     cmd = np.zeros(xc.size)
     centre = 0.5 * (loop_cyl[U_LO] + loop_cyl[U_HI])
-    _valve_chain(xc, N, dt, tau, loop_cyl[U_LO], loop_cyl[U_HI], loop_cyl[U_MAX],
-                 ctrl_cyl[U_LO], ctrl_cyl[U_HI], ctrl_cyl[U_MAX], centre, out, cmd)
+    _valve_chain(xc, N, dt, int(P.get("nsub", 1)), tau, loop_cyl[U_LO], loop_cyl[U_HI],
+                 loop_cyl[U_MAX], ctrl_cyl[U_LO], ctrl_cyl[U_HI], ctrl_cyl[U_MAX], centre,
+                 out, cmd)
     # whole cycles after the settling stretch
     t = np.arange(out.size) * dt  # step starts: the linear block's phase reference
     start = k_settle * N

@@ -229,9 +229,11 @@ class Simulation:
         self.actuators.set_state(p_a, p_b, 0.0, z0, y)
         d.ctrl[arm.actuator_ids] = self.actuators.A_a * p_a - self.actuators.A_b * p_b
 
-    def arm_record(self) -> ArmRecord:
-        """The loop's record of the plant's MuJoCo model and data, and the disturbance."""
-        m, d, arm = self.m, self.d, self.arm
+    def arm_record(self, d: mujoco.MjData | None = None) -> ArmRecord:
+        """The loop's record of the plant's MuJoCo model and data (``d``, default the
+        run's own), and the disturbance."""
+        m, arm = self.m, self.arm
+        d = self.d if d is None else d
         dist = self.cfg.disturbance
         return ArmRecord(FNS, m._address, d._address, d.qpos, d.qvel, d.actuator_length,
                          d.actuator_velocity, d.ctrl, d.xpos, d.xquat, d.site_xpos,

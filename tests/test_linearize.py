@@ -76,7 +76,7 @@ def test_pieces_match_the_whole_period(hold):
     loop, lm = hold
     snap = loop.copy_state()
     x0 = loop.state()
-    scale = np.array([L._SCALE[k] for k in loop.kinds()])
+    scale = loop.scales()
 
     def period(x):
         loop.restore(snap)
@@ -86,11 +86,19 @@ def test_pieces_match_the_whole_period(hold):
 
     J = np.zeros((x0.size, x0.size))
     try:
-        for j in range(x0.size):
-            xp, xm = x0.copy(), x0.copy()
-            xp[j] += 1e-5 * scale[j]
-            xm[j] -= 1e-5 * scale[j]
-            J[:, j] = (period(xp) - period(xm)) / (xp[j] - xm[j])
+        if loop.second:
+            # the stroke's rate is (y - y_last) / dt: a step in q or y_last of 1e-5 of its
+            # scale moves it by a third of the arm's creep in the hold and reaches the
+            # friction's kink; the steps shrink until two agree (and stop before round-off)
+            names = loop.names()
+            J = L._jacobian(period, x0, scale, loop.scales(steps=False), names, names,
+                            "period", grow=L._GROW)
+        else:
+            for j in range(x0.size):
+                xp, xm = x0.copy(), x0.copy()
+                xp[j] += 1e-5 * scale[j]
+                xm[j] -= 1e-5 * scale[j]
+                J[:, j] = (period(xp) - period(xm)) / (xp[j] - xm[j])
     finally:
         loop.restore(snap)
     assert lm.states == loop.names()  # nothing pruned at this point
@@ -116,7 +124,10 @@ def test_oil_spring_mode_at_the_hydraulic_natural_frequency():
     f = sqrt(beta (A_a^2/V_a + A_b^2/V_b) / m_eff) / 2 pi, m_eff = H / J-bar^2."""
     loop = L.hold_loop(load_config(), 9.0, "equilibrium")
     lm = L.linearize(loop=loop, valve="closed", friction="off")
-    osc = [e for e in lm.eigenvalues() if e["frequency_hz"] and e["z"][1] > 0]
+    # (the second-order coupling's memory of the last step adds modes that decay within a
+    # step, |z| < 0.01: not the arm's)
+    osc = [e for e in lm.eigenvalues() if e["frequency_hz"] and e["z"][1] > 0
+           and e["abs"] > 0.1]
     assert len(osc) == 1
     mujoco.mj_forward(loop.m, loop.d)
     c = loop.plant.cyl[0]
@@ -131,7 +142,8 @@ def test_oil_spring_mode_at_the_hydraulic_natural_frequency():
     assert osc[0]["damping"] < 0.05
     # with elastic bristles in parallel: sqrt((k_h + sigma0) / m_eff)
     lm2 = L.linearize(loop=loop, valve="closed", friction="presliding", direction="mean")
-    osc2 = [e for e in lm2.eigenvalues() if e["frequency_hz"] and e["z"][1] > 0]
+    osc2 = [e for e in lm2.eigenvalues() if e["frequency_hz"] and e["z"][1] > 0
+            and e["abs"] > 0.1]
     f_p = math.sqrt((k_h + 0.5e6) / m_eff) / (2 * math.pi)
     assert osc2[0]["frequency_hz"] == pytest.approx(f_p, rel=0.01)
 
