@@ -17,6 +17,8 @@ elastic, the mean of the friction sets) with and without the 5 ms spool lag, and
 
 It also runs a few simulations (24 s each, the gain map's step): the map's rerun without
 the lag over K_obs, the cycles compared with the describing function, the free elbow.
+Everything here, models and runs, is on the gain map's loop (``LOOP``: the first-order
+coupling at 125 us with one hydraulic sub-step), not on the default one.
 """
 
 from __future__ import annotations
@@ -41,8 +43,11 @@ from hydrocascade.model import Dynamics  # noqa: E402
 from hydrocascade.sim import Simulation  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-BASE = ["controller.friction_compensation=true", "simulation.timestep=1.25e-4",
+#: the loop every number of docs/linearization.md sections 4-8 comes from: the first-order
+#: coupling at 125 us with one hydraulic sub-step, the loop the gain map was measured on
+LOOP = ["simulation.coupling=first_order", "simulation.timestep=1.25e-4",
         "simulation.hydraulic_substeps=1"]
+BASE = ["controller.friction_compensation=true", *LOOP]
 T_REST = 21.0          # the rest phase (18-24 s): the residual is measured over 23-24 s
 CONVERGED = 5e-4       # docs/studies.md: "not converged" above 0.5 mrad
 VALVE_ACTIVE = 1.05    # V: the command's std above the ~1 V of alternating overlap edges
@@ -270,7 +275,7 @@ def main(argv=None) -> int:
     summary["spool_lag"] = lag
 
     # --------------------------------------------------- the paper run's hold, 9 s
-    hold = L.linearize(load_config(), 9.0)
+    hold = L.linearize(load_config(overrides=LOOP), 9.0)
     ev = [e for e in hold.eigenvalues() if not e["neutral"]]
     summary["paper_hold"] = {"decay_radius": hold.decay_radius, "margins": hold.margins(),
                              "slowest": ev[0], "force_mode": [e for e in ev if
@@ -317,7 +322,7 @@ def main(argv=None) -> int:
         ov = ["rig=paper-2dof", f"controller.gains.K_P={kp}", f"controller.gains.K_D={kd}"]
         if tau is not None:
             ov.append(f"valve.spool_time_constant={tau}")
-        cfg = load_config(overrides=ov + ["simulation.duration=12"])
+        cfg = load_config(overrides=ov + LOOP + ["simulation.duration=12"])
         m = L.linearize(cfg, 9.0, source="equilibrium", valve="open", friction="presliding",
                         direction="mean", spool_lag=tau)
         top = [e for e in m.eigenvalues() if not e["neutral"]][0]
