@@ -161,7 +161,8 @@ def test_spool_lag_decides_the_k_obs_boundary():
 
 def test_free_elbow():
     """paper-2dof: the paper's K_P = K_D = 300 unstable (cylinder 2's force loop), without
-    the lag stable; the rig's K_P = 100, K_D = 200 stable."""
+    the lag stable; the rig's K_P = 60, K_D = 200 stable, its elbow loop with more phase
+    margin than the former K_P = 100 (which oscillates through the first motion)."""
     def model(kp, kd, lag=None):
         cfg = load_config(overrides=["rig=paper-2dof", f"controller.gains.K_P={kp}",
                                      f"controller.gains.K_D={kd}"])
@@ -172,7 +173,45 @@ def test_free_elbow():
     top = bad.eigenvalues()[0]
     assert any(s.endswith("[cylinder2]") for s, _ in top["states"])
     assert model(300, 300, lag=0.0).stable
-    assert model(100, 200).stable
+    rig, former = model(60, 200), model(100, 200)
+    assert rig.stable and former.stable
+    pm = [m.margins()[1]["phase_margin_deg"] for m in (rig, former)]
+    assert 4.0 < pm[0] < 9.0 and 0.0 < pm[1] < 2.0  # 6.2 and 1.1 deg
+    assert load_config(overrides=["rig=paper-2dof"]).controller.gains.K_P == 60.0
+
+
+FIRST_ORDER = ["simulation.coupling=first_order", "simulation.timestep=1.25e-4",
+               "simulation.hydraulic_substeps=1"]
+
+
+def test_first_order_loop_of_the_gain_map():
+    """The loop of docs/linearization.md sections 4-8 (the first-order coupling at 125 us):
+    the hold's modes and margin as printed there, the state without the coupling's memory."""
+    lm = L.linearize(load_config(overrides=FIRST_ORDER), 9.0)
+    assert lm.point["coupling"] == "first_order" and lm.parts["N"] == 8
+    assert not any(n.startswith(("qvel_prev", "y_last", "f_L_last")) for n in lm.states)
+    slow = [e for e in lm.eigenvalues() if not e["neutral"]][0]
+    assert slow["time_constant_s"] == pytest.approx(3.231, abs=0.002)
+    m = lm.margins()[0]
+    assert m["phase_margin_deg"] == pytest.approx(20.0, abs=0.1)
+    assert m["gain_crossover_hz"] == pytest.approx(42.2, abs=0.1)
+
+
+@pytest.mark.parametrize("over", [[], FIRST_ORDER], ids=["second_order", "first_order"])
+def test_hold_loop_advance_is_the_compiled_loop(over):
+    """HoldLoop.advance from a run's state at 9 s continues exactly as the compiled loop
+    of a run to 9.2 s (its kernels in its order; the Python-side MuJoCo calls the same)."""
+    loop = L.hold_loop(load_config(overrides=over), 9.0, "run")
+    loop.advance(200)
+    cfg = load_config(overrides=over + ["simulation.duration=9.2"])
+    from hydrocascade.sim import Simulation
+
+    sim = Simulation(cfg)
+    assert sim.run().status == "ok"
+    np.testing.assert_allclose(loop.d.qpos, sim.d.qpos, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(loop.plant.p_a, sim.actuators.p_a, rtol=1e-12)
+    np.testing.assert_allclose(loop.crec.state.u, sim.controller.record.state.u, rtol=0,
+                               atol=1e-9)
 
 
 def test_margins_agree_with_python_control():
