@@ -1,27 +1,45 @@
 r"""The sampled closed loop linearised about a hold point: state space, eigenvalues, margins.
 
-:func:`linearize` differentiates the loop that :mod:`hydrocascade.sim` runs, piece by piece,
-with the project's own kernels (no equation is typed out again here):
+:func:`linearize` differentiates the loop that :mod:`hydrocascade.sim` runs, with the
+coupling the configuration names (``simulation.coupling``), with the project's own kernels
+(no equation is typed out again here).
+
+With the second-order coupling (the default) the plant follows the stroke predicted from
+the arm's response and the last step, so one physics step with u held is differentiated
+whole: the compiled loop's kernels in its order (``mj_step1``,
+:func:`hydrocascade._loop.arm_mobility`, :func:`hydrocascade.actuators.plant_step`,
+:func:`~hydrocascade.actuators.plant_commit`, ``mj_step2``) on copies of MuJoCo's data and
+of the plant's record. The state holds the coupling's memory of the last step besides the
+plant's state (MuJoCo's joint velocities of the step before, and per cylinder the stroke
+and its rate at the last step, the rising halves of its hat-weighted forces, the force at
+its start and the force it applied: :data:`_HIST_VARS`), and what the ideal sensors see at
+a sample (:func:`hydrocascade._loop.sample_state`) is a map of that state.
+
+With the first-order coupling the loop is differentiated piece by piece:
 
 * the arm: MuJoCo's finite-difference transition matrices of one physics step
   (``mujoco.mjd_transitionFD``, the cylinder forces in ``ctrl`` as inputs), and the strokes
   y, dy/dt as functions of the arm's state (``mj_fwdPosition``, ``mj_fwdVelocity``);
 * the cylinders: central differences of :func:`hydrocascade.actuators.plant_step` (valve
   with spool lag and overlap, chamber pressures, friction) in y, dy/dt, the held command u
-  and the plant's state p_a, p_b, u_s, z, y_prev;
-* the controller: central differences of :func:`hydrocascade.controller.cascade_update`
-  (Eq. 11-18 with the observer) in the measurement q, qdot, p_a, p_b and its state z_hat,
-  f_Hd (the previous sample's, for df_Hd/dt).
+  and the plant's state p_a, p_b, u_s, z, y_prev.
+
+With either, the controller: central differences of
+:func:`hydrocascade.controller.cascade_update` (Eq. 11-18 with the observer) in the
+measurement q, qdot, p_a, p_b and its state z_hat, f_Hd (the previous sample's, for
+df_Hd/dt).
 
 One physics step of the arm and the cylinders with u held is a linear map
-xi' = S xi + S_u u (xi: the arm's qpos, qvel and every cylinder's p_a, p_b, u_s, z, y_prev);
+xi' = S xi + S_u u (xi: the arm's qpos, qvel and every cylinder's p_a, p_b, u_s, z, y_prev,
+and with the second-order coupling its memory of the last step);
 the controller samples every N = 1 / (controller.rate dt) steps and holds u (zero-order
 hold), so over one controller period T
 
     xi(k+1) = S^N xi(k) + Gamma u(k),          Gamma = sum_{i<N} S^(N-1-i) S_u
     u(k)    = K_m M xi(k) + K_c c(k),          c(k+1) = X_m M xi(k) + X_c c(k)
 
-(M picks the measurement from xi, c = (z_hat, f_Hd prev)), and the closed loop is the
+(M picks the measurement from xi, or with the second-order coupling is the measurement's
+Jacobian; c = (z_hat, f_Hd prev)), and the closed loop is the
 discrete-time system x(k+1) = A x(k) + B w(k) with x = (xi, c) at the controller's sample
 instants. Its inputs w are a joint torque disturbance (held over the period) and an offset
 added to each valve command; its outputs the joint angles, the chamber pressures, f_H and the
@@ -1568,8 +1586,13 @@ def format_report(model: LinearModel) -> str:
     joints, cyls = P["joints"], P["cylinders"]
     st = pt["state"]
     q = ", ".join(f"{j} {st[f'q[{j}]']:.6g}" for j in joints)
+    n_steps = P["N"]
     lines = [f"closed loop linearised at t = {pt['t']:g} s, controller period "
-             f"{model.dt * 1e3:g} ms ({P['N']} physics steps), {len(model.states)} states",
+             f"{model.dt * 1e3:g} ms ({n_steps} physics step{'s' if n_steps != 1 else ''}), "
+             f"{len(model.states)} states",
+             f"loop: simulation.coupling = {pt['coupling']}, timestep "
+             f"{pt['timestep'] * 1e3:g} ms, {pt['hydraulic_substeps']} hydraulic sub-step"
+             f"{'s' if pt['hydraulic_substeps'] != 1 else ''}",
              f"regime: valve {reg['valve']}, friction {reg['friction']}, direction "
              f"{reg['direction']}, spool time constant "
              + ", ".join(f"{v * 1e3:g} ms" for v in reg["spool_time_constant"])]
