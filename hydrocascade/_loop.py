@@ -250,7 +250,9 @@ def write_row(r, t, log, arm, plant, cmd, task, tel):
 
 @jit
 def fill_truth(truth, arm, plant):
-    """The plant's true state at this step into ``truth`` (for a controller's probe)."""
+    """The plant's true state at this step into ``truth`` (for a controller's probe): the
+    values its log row shows (the velocities are MuJoCo's, the mean over the last step;
+    the pressures on the stroke MuJoCo reached)."""
     qpos, qvel, qadr, vadr = arm.qpos, arm.qvel, arm.qadr, arm.vadr
     cyl, out = plant.cyl, plant.out
     for j in range(qadr.shape[0]):
