@@ -4,16 +4,21 @@
 described in :mod:`hydrocascade.sim` does, calling MuJoCo's C functions directly
 (:mod:`hydrocascade._mjc`) and the project's own kernels for every equation:
 
-* ``mj_step1``; at a controller sample the reference (logged as q_d ...), then the ideal
+* the disturbance into ``qfrc_applied``; ``mj_step1``; at a controller sample the
+  reference (logged as q_d ...), what the sensors see (:func:`sample_state`: the joint and
+  piston velocities and the chamber pressures at the step's time), then the ideal
   measurement and the controller's compiled kernel (:class:`InlineController`, any
   controller with a compiled form: the cascade among them), or, for a controller without
   one or a sensor model, a return to Python, which computes the command and resumes;
-* :func:`hydrocascade.actuators.plant_step` (valve, pressures, friction) and
-  ``ctrl = f_L``;
+* the arm's response to the cylinder forces and the velocity-dependent forces at the
+  step's time (:func:`arm_mobility`), :func:`hydrocascade.actuators.plant_step` (valve,
+  pressures, friction) and ``ctrl = f_L``;
 * at a log sample the controller's probe (if it has one) and one row of the columnar log
-  (:func:`write_row`); when the block is full, a return to Python (metrics, recorders,
-  envelope, Ctrl-C), which resumes;
+  (:func:`write_row`), then :func:`hydrocascade.actuators.plant_commit`; when the block is
+  full, a return to Python (metrics, recorders, envelope, Ctrl-C), which resumes;
 * ``mj_step2``.
+
+How the plant follows MuJoCo's step (``simulation.coupling``) is docs/timestep.md.
 
 Nothing is allocated per step and nothing per step crosses into Python, so a block of
 log rows (0.1-1 s simulated) costs one call. The loop's clock is t = t0 + k dt, k the step
@@ -39,8 +44,31 @@ from typing import NamedTuple
 import numpy as np
 
 from ._jit import jit, kernel_arg, variant
-from ._mjc import F_STEP1, F_STEP2, call_md
-from .actuators import A_A, A_B, OUT_FF, OUT_FL, OUT_X, S0, plant_step
+from ._mjc import (
+    F_COMVEL,
+    F_RNE,
+    F_SOLVEM,
+    F_STEP1,
+    F_STEP2,
+    call_md,
+    call_md_int_ptr,
+    call_md_ptr_ptr_int,
+)
+from .actuators import (
+    A_A,
+    A_B,
+    COUPLING_SECOND,
+    H_FF,
+    H_FH,
+    H_STEPS,
+    OUT_FF,
+    OUT_FL,
+    OUT_X,
+    S0,
+    plant_commit,
+    plant_step,
+    plant_sync,
+)
 from .controllers.api import Measurement, Truth, finite_commands
 from .hydraulics import hydraulic_force
 from .logfields import Col
@@ -67,7 +95,13 @@ class ArmRecord(NamedTuple):
     """The plant's MuJoCo model (struct addresses, :mod:`hydrocascade._mjc`), views of its
     MjData, the indices of the driven joints and cylinders, the strokes y, dy/dt [m,
     m/s] the loop reads each step, and the disturbance: ``qfrc`` (MjData's
-    ``qfrc_applied``) gets ``push`` [N m or N per joint] for push_t0 <= t < push_t1 [s]."""
+    ``qfrc_applied``) gets ``push`` [N m or N per joint] for push_t0 <= t < push_t1 [s]
+    (plus, with the second-order coupling, the correction of the velocity-dependent forces:
+    :func:`arm_mobility`). For the second-order coupling: the cylinders' moment arms
+    (MuJoCo's sparse ``actuator_moment``), ``qdot`` and ``ydot_s``: the driven joints' and
+    the pistons' velocities at the step's time [rad/s, m/s], what the sensors measure at a
+    controller sample (:func:`sample_state`), and MuJoCo's bias and constraint generalised
+    forces."""
 
     fns: np.ndarray
     m: int
@@ -90,6 +124,14 @@ class ArmRecord(NamedTuple):
     push: np.ndarray
     push_t0: float
     push_t1: float
+    moment: np.ndarray
+    moment_rownnz: np.ndarray
+    moment_rowadr: np.ndarray
+    moment_colind: np.ndarray
+    qdot: np.ndarray
+    ydot_s: np.ndarray
+    qfrc_bias: np.ndarray
+    qfrc_constraint: np.ndarray
 
 
 class CommandRecord(NamedTuple):
@@ -150,7 +192,7 @@ def no_probe(t, truth, rec):
 
 @jit
 def write_row(r, t, log, arm, plant, cmd, task, tel):
-    """Row r of the log: the state at t, the forces acting over [t, t + dt], the
+    """Row r of the log: the state at t, the forces the step from t applies, the
     controller's telemetry ``tel`` (its flat buffer) (:mod:`hydrocascade.logfields` says
     what each field is)."""
     col = log.col
@@ -208,7 +250,9 @@ def write_row(r, t, log, arm, plant, cmd, task, tel):
 
 @jit
 def fill_truth(truth, arm, plant):
-    """The plant's true state at this step into ``truth`` (for a controller's probe)."""
+    """The plant's true state at this step into ``truth`` (for a controller's probe): the
+    values its log row shows (the velocities are MuJoCo's, the mean over the last step;
+    the pressures on the stroke MuJoCo reached)."""
     qpos, qvel, qadr, vadr = arm.qpos, arm.qvel, arm.qadr, arm.vadr
     cyl, out = plant.cyl, plant.out
     for j in range(qadr.shape[0]):
@@ -224,6 +268,131 @@ def fill_truth(truth, arm, plant):
                                                cyl[i, A_B])
         truth.f_friction[i] = out[i, OUT_FF]
         truth.sigma0[i] = plant.fric[0, i, S0]
+
+
+@jit
+def arm_mobility(arm, plant, dt):
+    """The arm at the current pose (after ``mj_step1``), second-order coupling only.
+
+    Into the plant's record its response to the cylinder forces: ``mob_q`` rows
+    M^-1 J-bar_i^T (joint accelerations per unit force of cylinder i) and
+    ``mob`` = J-bar M^-1 J-bar^T (stroke accelerations), from MuJoCo's factorised mass
+    matrix (``mj_solveM``). And the velocity-dependent forces at the step's time: MuJoCo
+    evaluates C(q, qdot) qdot with ``qvel``, the mean velocity over the last step (half a
+    step old); the step needs them at the velocity at t_k (:func:`joint_velocity`), so the
+    difference is added to ``qfrc_applied`` (which holds the disturbance, set before
+    ``mj_step1``; nothing is added for one hinge, where C vanishes).
+    """
+    if plant.coupling != COUPLING_SECOND:
+        return
+    jrow, mob_q, mob = plant.jrow, plant.mob_q, plant.mob
+    nc, nv = jrow.shape
+    if nv == 0:
+        return
+    # did the last step's kick include constraint forces (an end stop, a joint limit)? Its
+    # acceleration is then no guide to this step's: the plant and the sensors fall back
+    # to the last step's mean velocity (plant.contact)
+    touched = 0.0
+    for v in range(nv):
+        if arm.qfrc_constraint[v] != 0.0:
+            touched = 1.0
+    plant.contact[0] = touched
+    moment, rownnz, rowadr, colind = (arm.moment, arm.moment_rownnz, arm.moment_rowadr,
+                                      arm.moment_colind)
+    for i in range(nc):
+        a = arm.ids[i]
+        for v in range(nv):
+            jrow[i, v] = 0.0
+        for q in range(rowadr[a], rowadr[a] + rownnz[a]):
+            jrow[i, colind[q]] = moment[q]
+    call_md_ptr_ptr_int(arm.fns[F_SOLVEM], arm.m, arm.d, mob_q.ctypes.data, jrow.ctypes.data,
+                        nc)
+    for i in range(nc):
+        for j in range(nc):
+            acc = 0.0
+            for v in range(nv):
+                acc += jrow[i, v] * mob_q[j, v]
+            mob[i, j] = acc
+    # the first step (qvel is the velocity at t_0), and one degree of freedom (a constant
+    # inertia: no velocity-dependent force) need no correction
+    if plant.hist[0, H_STEPS] == 0.0 or touched > 0.0 or nv == 1:
+        return
+    qvel, qw = arm.qvel, plant.qwork
+    joint_velocity(arm, plant, dt, qw[0])
+    for v in range(nv):  # swap in the velocity at t_k, C qdot + G there, swap back
+        qw[1, v] = qvel[v]
+        qvel[v] = qw[0, v]
+    call_md(arm.fns[F_COMVEL], arm.m, arm.d)
+    call_md_int_ptr(arm.fns[F_RNE], arm.m, arm.d, 0, qw[2].ctypes.data)
+    for v in range(nv):
+        qvel[v] = qw[1, v]
+    call_md(arm.fns[F_COMVEL], arm.m, arm.d)
+    for v in range(nv):
+        arm.qfrc[v] += arm.qfrc_bias[v] - qw[2, v]
+
+
+@jit
+def joint_velocity(arm, plant, dt, out):
+    """The velocity of every degree of freedom at the step's time t_k, into ``out`` (nv,).
+
+    MuJoCo's ``qvel`` after a semi-implicit Euler step is the mean velocity over that step,
+    (q_k - q_{k-1}) / dt, half a step old. The velocity at t_k is that plus the integral
+    of the acceleration over the step weighted by (t - t_{k-1}) / dt: half the step's mean
+    acceleration ((qvel - qvel of the step before) / dt), and the arm's response
+    (``mob_q``) to the difference between the rising half of the hat-weighted force
+    (:func:`hydrocascade.actuators.plant_step_second_order`) and half the force applied.
+    Before the first step, and after a step whose kick included constraint forces (an
+    impact on an end stop is no smooth acceleration): ``qvel``.
+    """
+    hist, fout, mob_q, qv, qvel = plant.hist, plant.out, plant.mob_q, plant.qv, arm.qvel
+    nc = hist.shape[0]
+    started = nc > 0 and hist[0, H_STEPS] > 0.0 and plant.contact[0] == 0.0
+    for v in range(out.shape[0]):
+        qd = qvel[v]
+        if started:
+            qd += 0.5 * (qvel[v] - qv[v])
+            for i in range(nc):
+                qd += dt * mob_q[i, v] * ((hist[i, H_FH] - hist[i, H_FF])
+                                          - 0.5 * fout[i, OUT_FL])
+        out[v] = qd
+
+
+@jit
+def sample_state(arm, plant, dt):
+    """What the sensors measure at a controller sample, after ``mj_step1``: the driven
+    joints' velocities at the step's time into ``arm.qdot``, the pistons' into
+    ``arm.ydot_s`` and (second-order coupling) the plant's chamber pressures brought to
+    the strokes MuJoCo reached.
+
+    The second-order coupling measures the velocity at t_k (:func:`joint_velocity`; the
+    pistons' J-bar times it); the first-order coupling measures ``qvel`` and
+    ``actuator_velocity`` as they are (the mean over the last step).
+    """
+    qvel, vadr, qdot, ids, ydot_s = arm.qvel, arm.vadr, arm.qdot, arm.ids, arm.ydot_s
+    nj = vadr.shape[0]
+    nc = ids.shape[0]
+    if plant.coupling != COUPLING_SECOND or plant.qv.shape[0] == 0:
+        for j in range(nj):
+            qdot[j] = qvel[vadr[j]]
+        for i in range(nc):
+            ydot_s[i] = arm.act_vel[ids[i]]
+        return
+    y = arm.y
+    for i in range(nc):
+        y[i] = arm.act_len[ids[i]] - arm.l_min[i]
+    plant_sync(y, plant)
+    qw = plant.qwork
+    joint_velocity(arm, plant, dt, qw[0])
+    for j in range(nj):
+        qdot[j] = qw[0, vadr[j]]
+    moment, rownnz, rowadr, colind = (arm.moment, arm.moment_rownnz, arm.moment_rowadr,
+                                      arm.moment_colind)
+    for i in range(nc):
+        a = ids[i]
+        acc = 0.0
+        for q in range(rowadr[a], rowadr[a] + rownnz[a]):
+            acc += moment[q] * qw[0, colind[q]]
+        ydot_s[i] = acc
 
 
 @jit
@@ -253,23 +422,27 @@ def run_steps(k, phase, t, r, clock, arm, plant, cmd, task, update, probe, ctrl,
             if k >= n_steps:
                 return DONE, k, phase, r, t
             on = arm.push_t0 <= t < arm.push_t1
-            for j in range(nj):  # the disturbance (an external push; zero without one)
-                arm.qfrc[vadr[j]] = arm.push[j] if on else 0.0
+            for v in range(arm.qfrc.shape[0]):  # the disturbance (zero without one)
+                arm.qfrc[v] = 0.0
+            if on:
+                for j in range(nj):
+                    arm.qfrc[vadr[j]] = arm.push[j]
             call_md(arm.fns[F_STEP1], arm.m, arm.d)
             if k % ctrl_every == 0:
                 reference_at_kernel(t, task.traj, task.ref)
+                sample_state(arm, plant, dt)
                 if ctrl is None:
                     return NEED_CONTROL, k, PH_PLANT, r, t
                 if not ctrl.inline:
                     return NEED_CONTROL, k, PH_PLANT, r, t
                 for j in range(nj):  # ideal sensors
                     meas.q[j] = qpos[qadr[j]]
-                    meas.qdot[j] = qvel[vadr[j]]
+                    meas.qdot[j] = arm.qdot[j]
                 for i in range(nc):
                     meas.p_a[i] = plant.p_a[i]
                     meas.p_b[i] = plant.p_b[i]
                     meas.y[i] = act_len[ids[i]] - l_min[i]
-                    meas.ydot[i] = act_vel[ids[i]]
+                    meas.ydot[i] = arm.ydot_s[i]
                 update(t, meas, ctrl.rec, u)
                 if not finite_commands(u):
                     return BAD_COMMAND, k, PH_PLANT, r, t
@@ -278,19 +451,24 @@ def run_steps(k, phase, t, r, clock, arm, plant, cmd, task, update, probe, ctrl,
             for i in range(nc):
                 y[i] = act_len[ids[i]] - l_min[i]
                 ydot[i] = act_vel[ids[i]]
+            arm_mobility(arm, plant, dt)
             plant_step(y, ydot, u, dt, plant)
+            for v in range(plant.qv.shape[0]):
+                plant.qv[v] = qvel[v]
             for i in range(nc):
                 ctrl_f[ids[i]] = out[i, OUT_FL]
             phase = PH_STEP2
-            if k % log_every == 0:
+            logged = k % log_every == 0
+            if logged:
                 if ctrl is not None:
                     if ctrl.has_probe:
                         fill_truth(ctrl.truth, arm, plant)
                         probe(t, ctrl.truth, ctrl.probe_rec)
                 write_row(r, t, log, arm, plant, cmd, task, tel)
                 r += 1
-                if r >= size:
-                    return BLOCK_FULL, k, phase, r, t
+            plant_commit(plant)
+            if logged and r >= size:
+                return BLOCK_FULL, k, phase, r, t
         call_md(arm.fns[F_STEP2], arm.m, arm.d)
         k += 1
         t = t0 + k * dt

@@ -13,9 +13,11 @@ fills it (``row[col[Col.NAME] + i]``); a new field of a controller is one entry 
 kernel that writes the value.
 
 Shapes: ``joint`` (one value per joint), ``cylinder`` (one per cylinder), ``scalar``.
-Values are the state at the row's time t; forces and valve quantities are those acting
-over the physics step [t, t + dt]; a controller's telemetry is what it computed at its
-last sample (or, for fields its probe fills, at the row's time).
+Values are the state at the row's time t; the friction force is the one the physics step
+from t applies (with the second-order coupling its mean over [t - dt, t + dt] weighted as
+MuJoCo's step needs it, docs/timestep.md) and the opening its mean over [t, t + dt]; a
+controller's telemetry is what it computed at its last sample (or, for fields its probe
+fills, at the row's time).
 """
 
 from __future__ import annotations

@@ -7,10 +7,13 @@ One physics step of length dt (``simulation.timestep``):
 2. at a controller sample (every ``1 / (controller.rate dt)`` steps) the reference is
    evaluated, the sensors measure q, qdot, p_a, p_b (y, ydot exactly) and the controller
    computes the valve command u, held until the next sample (zero-order hold);
-3. the actuators advance spool, pressures and friction over [t, t + dt] and write the
-   load force f_L = f_H - f_f into ``ctrl``;
+3. the actuators advance spool, pressures and friction over [t, t + dt] in sub-steps
+   along the stroke predicted from the arm's response and write the load force
+   f_L = f_H - f_f the step applies into ``ctrl`` (``simulation.coupling``,
+   docs/timestep.md);
 4. at a log sample the state at t goes into the columnar log buffer: the arm's q, qdot
-   at t, and the chamber pressures, bristle state and forces that act over [t, t + dt];
+   at t, the chamber pressures, spool and bristle state at t, and the forces the step
+   applies;
 5. ``mj_step2`` integrates the arm to t + dt.
 
 No MuJoCo callback is installed: the forces go into ``ctrl`` between ``mj_step1`` and
@@ -150,7 +153,7 @@ class Simulation:
         self.d = mujoco.MjData(self.m)
         self.n_j, self.n_c = arm.n_joints, arm.n_cylinders
         self.trajectory = make_trajectory(cfg, self.n_j)
-        self.actuators = Actuators(cfg, arm.cylinder_names)
+        self.actuators = Actuators(cfg, arm.cylinder_names, n_dof=self.m.nv)
         #: the run's controller with its context, log fields and compiled form
         self.loaded = build_controller(cfg, self.trajectory, arm)
         self.controller = self.loaded.controller
@@ -226,16 +229,20 @@ class Simulation:
         self.actuators.set_state(p_a, p_b, 0.0, z0, y)
         d.ctrl[arm.actuator_ids] = self.actuators.A_a * p_a - self.actuators.A_b * p_b
 
-    def arm_record(self) -> ArmRecord:
-        """The loop's record of the plant's MuJoCo model and data, and the disturbance."""
-        m, d, arm = self.m, self.d, self.arm
+    def arm_record(self, d: mujoco.MjData | None = None) -> ArmRecord:
+        """The loop's record of the plant's MuJoCo model and data (``d``, default the
+        run's own), and the disturbance."""
+        m, arm = self.m, self.arm
+        d = self.d if d is None else d
         dist = self.cfg.disturbance
         return ArmRecord(FNS, m._address, d._address, d.qpos, d.qvel, d.actuator_length,
                          d.actuator_velocity, d.ctrl, d.xpos, d.xquat, d.site_xpos,
                          arm.qpos_adr, arm.dof_adr, arm.actuator_ids, arm.l_min,
                          np.zeros(self.n_c), np.zeros(self.n_c), d.qfrc_applied,
-                         self._push, float(dist.t_start),
-                         float(dist.t_end))
+                         self._push, float(dist.t_start), float(dist.t_end),
+                         d.actuator_moment, d.moment_rownnz, d.moment_rowadr,
+                         d.moment_colind, np.zeros(self.n_j), np.zeros(self.n_c),
+                         d.qfrc_bias, d.qfrc_constraint)
 
     def run_info(self, scenario: str | None = None) -> RunInfo:
         arm = self.arm
@@ -329,8 +336,8 @@ class Simulation:
 
         def python_sample(tt: float, k: int) -> None:
             """A controller sample from Python (no compiled form, or a sensor model)."""
-            meas = sensors.measure(d.qpos[qadr], d.qvel[vadr], act.p_a, act.p_b,
-                                   act_len[ids] - l_min, act_vel[ids])
+            meas = sensors.measure(d.qpos[qadr], arm_rec.qdot, act.p_a, act.p_b,
+                                   act_len[ids] - l_min, arm_rec.ydot_s)
             if k == 0:
                 _call_controller(ctrl.reset, name, "reset", tt, meas)
             ret = _call_controller(ctrl.update, name, "update", tt, meas)
@@ -768,9 +775,11 @@ class Stepper:
     its physical envelope, or the reason it left it (the checks of
     :meth:`Simulation.run`, on the log rows of that period). After each call the
     arrays ``meas`` (the measurement after the sensor models), ``q``, ``qdot`` (the true
-    joint state), ``y``, ``ydot`` (cylinder strokes and rates), ``ref`` (q_d and its
-    derivatives, :meth:`~hydrocascade.trajectory.Reference.evaluate`) and ``t`` [s]
-    describe the sample. A run has ``n_samples`` periods: ``simulation.duration`` in whole
+    joint state), ``y``, ``ydot`` (cylinder strokes and rates; the velocities are those the
+    loop's sensors see: with the second-order coupling at the step's time, docs/timestep.md),
+    ``ref`` (q_d and its derivatives, :meth:`~hydrocascade.trajectory.Reference.evaluate`)
+    and ``t`` [s] describe the sample. The disturbance (``disturbance``) acts as in
+    :meth:`Simulation.run`. A run has ``n_samples`` periods: ``simulation.duration`` in whole
     controller periods. Nothing is logged: the rows only feed the envelope checks.
     """
 
@@ -863,9 +872,11 @@ class Stepper:
         self.t = t
         self.sample += 1
         self.q[:] = d.qpos[arm.qpos_adr]
-        self.qdot[:] = d.qvel[arm.dof_adr]
+        # what the loop's sample saw (:func:`hydrocascade._loop.sample_state`): with the
+        # second-order coupling the velocities at the step's time, not MuJoCo's qvel
+        self.qdot[:] = self._arm.qdot
         self.y[:] = d.actuator_length[arm.actuator_ids] - arm.l_min
-        self.ydot[:] = d.actuator_velocity[arm.actuator_ids]
+        self.ydot[:] = self._arm.ydot_s
         if reason is not None:
             self.sample = self.n_samples  # nothing more to step
             return reason
