@@ -142,7 +142,8 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
                      progress: Callable[[float, float], None] | None = None,
                      handle_signals: bool = True, force: bool = False,
                      keep_history: bool = False,
-                     background_logs: bool | None = None) -> RunOutcome:
+                     background_logs: bool | None = None,
+                     on_start: Callable[[], None] | None = None) -> RunOutcome:
     """Simulate ``cfg`` and write its run directory.
 
     Bad input raises ConfigError before anything is written: the output directory,
@@ -156,6 +157,8 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
     by a log-writing process (rerun is imported there, while this process sets the run
     up) and ``run.mcap`` on a thread, one block behind the simulation; the files are the
     same. The result's ``wall_time`` runs until the logs are closed.
+
+    ``on_start``: called once the logs are open, right before the simulation starts.
     """
     out = Path(out)
     check_out_dir(out, force)
@@ -238,6 +241,8 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
 
         # the run counts MuJoCo's warnings from at least 1 (nothing printed or logged)
         warnings_before = np.maximum(sim.d.warning.number, 1)
+        if on_start is not None:
+            on_start()
         try:
             res = sim.run(recorders, keep_history=keep_history, should_stop=stop.is_set,
                           progress=progress, block_size=block_size_for(cfg))

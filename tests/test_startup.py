@@ -22,11 +22,12 @@ NOT_SIMULATE = ("hydrocascade.linearize", "hydrocascade.figures", "hydrocascade.
                 "hydrocascade.recorders.rerun_log")
 
 _RUN = textwrap.dedent("""
-    import json, os, sys
+    import gc, json, os, sys
     exit_now = os._exit
 
     def report(code):  # simulate leaves through os._exit once its files are written
-        print(json.dumps(sorted(sys.modules)), flush=True)
+        print(json.dumps({"modules": sorted(sys.modules), "gc": gc.isenabled(),
+                          "frozen": gc.get_freeze_count()}), flush=True)
         exit_now(code)
 
     os._exit = report
@@ -37,11 +38,15 @@ _RUN = textwrap.dedent("""
 """)
 
 
-def _modules(args: list[str], cwd) -> set[str]:
+def _state(args: list[str], cwd) -> dict:
     p = subprocess.run([sys.executable, "-c", _RUN, *args], capture_output=True, text=True,
                        timeout=300, cwd=cwd)
     assert p.returncode == 0, p.stderr[-2000:]
-    return set(json.loads(p.stdout.strip().splitlines()[-1]))
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def _modules(args: list[str], cwd) -> set[str]:
+    return set(_state(args, cwd)["modules"])
 
 
 def _loaded(mods: set[str], names) -> list[str]:
@@ -57,9 +62,13 @@ def test_help_imports_no_numerical_library(tmp_path, args):
 
 def test_a_simulate_run_imports_only_what_it_uses(tmp_path):
     """Both logs, as a user runs it: rerun only in the log writer, none of the analysis,
-    study, RL or plotting modules, and no scipy beyond numba's version check."""
+    study, RL or plotting modules, and no scipy beyond numba's version check. The cyclic
+    garbage collector, off during the start-up, is on again once the run has started,
+    with the start-up's objects frozen."""
     out = tmp_path / "run"
-    mods = _modules(["simulate", "--duration", "0.05", "--out", str(out)], tmp_path)
+    state = _state(["simulate", "--duration", "0.05", "--out", str(out)], tmp_path)
+    assert state["gc"] is True and state["frozen"] > 10000, (state["gc"], state["frozen"])
+    mods = set(state["modules"])
     assert "hydrocascade.sim" in mods and "hydrocascade.recorders.mcap_log" in mods
     assert _loaded(mods, HEAVY) == []
     assert _loaded(mods, NOT_SIMULATE) == []

@@ -553,6 +553,11 @@ class ProcessRecorder:
 def _child_main(kind: str | None = None) -> None:
     """The log-writing process: answers on a private copy of fd 1, reads from fd 0
     (``kind``: the recorder, :data:`KINDS`; default the first argument)."""
+    import gc
+
+    # the imports' objects live as long as the process: no collection during them, and
+    # none scans them afterwards (forked from the command line, this is its state too)
+    gc.disable()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     rfd, wfd = os.dup(0), os.dup(1)
@@ -567,6 +572,8 @@ def _child_main(kind: str | None = None) -> None:
     recorder_class = getattr(importlib.import_module(module), name)  # its libraries, at once
     for first in _FIRST_USE.get(kind, ()):
         importlib.import_module(first)
+    gc.freeze()
+    gc.enable()
 
     frames: queue.Queue = queue.Queue(maxsize=16)
 
