@@ -206,6 +206,10 @@ _FORK_DRIVER = textwrap.dedent("""
         threading.Thread(target=time.sleep, args=(30,), daemon=True).start()
     elif sys.argv[2] == "imported":  # the recorder's library already here: refused too
         import rerun  # noqa: F401
+    elif sys.argv[2] == "fork fails":  # no process to be had by forking: an interpreter
+        def no_fork():
+            raise BlockingIOError(11, "Resource temporarily unavailable")
+        os.fork = no_fork
     process.prestart("rerun", fork=True)
     child = process._idle[0]
     import synthetic_run as synth
@@ -223,7 +227,7 @@ _FORK_DRIVER = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("mode", ["plain", "thread", "imported"])
+@pytest.mark.parametrize("mode", ["plain", "thread", "imported", "fork fails"])
 def test_the_command_line_forks_its_log_writer_where_it_is_safe(tmp_path, mode):
     """prestart(fork=True), as the command line calls it first thing: in a process with one
     thread (OpenBLAS's own threads count: the command line asks for none) that has not

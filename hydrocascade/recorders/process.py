@@ -128,7 +128,12 @@ class _Forked:
                 f.flush()
             except (AttributeError, OSError, ValueError):
                 pass
-        pid = os.fork()
+        try:
+            pid = os.fork()
+        except OSError:  # no process to be had this way: the caller starts an interpreter
+            for fd in (*to_child, *from_child):
+                os.close(fd)
+            raise
         if pid == 0:  # pragma: no cover - the child (its work is tested through the files)
             code = 1
             try:
@@ -201,7 +206,12 @@ class _Child:
     def __init__(self, kind: str, fork: bool = False):
         self.kind = kind
         self.pid_owner = os.getpid()
-        self.proc = _Forked(kind) if fork and _can_fork(kind) else None
+        self.proc = None
+        if fork and _can_fork(kind):
+            try:
+                self.proc = _Forked(kind)
+            except OSError:
+                pass
         if self.proc is None:
             root = str(Path(__file__).resolve().parents[2])  # where this hydrocascade lives
             env = dict(os.environ)
