@@ -109,7 +109,6 @@ def _install_package_locators() -> None:
         return
 
     digest = _kernel_sources_digest()
-    writable: set[str] = set()  # cache folders found writable in this process
 
     def package_locator(base):
         class Locator(base):
@@ -127,15 +126,6 @@ def _install_package_locators() -> None:
             def get_source_stamp(self):
                 extra = getattr(self, "_extra_stamp", b"")
                 return digest + extra if extra else digest
-
-            def ensure_cache_path(self):
-                # numba proves the folder writable with a temporary file for every kernel
-                # (150 of them at a start, 10 ms): once per folder and process
-                path = self.get_cache_path()
-                os.makedirs(path, exist_ok=True)
-                if path not in writable:
-                    super().ensure_cache_path()
-                    writable.add(path)
 
         Locator.__name__ = Locator.__qualname__ = f"Package{base.__name__.lstrip('_')}"
         return Locator
