@@ -241,9 +241,9 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
 
         # the run counts MuJoCo's warnings from at least 1 (nothing printed or logged)
         warnings_before = np.maximum(sim.d.warning.number, 1)
-        if on_start is not None:
-            on_start()
         try:
+            if on_start is not None:
+                on_start()
             res = sim.run(recorders, keep_history=keep_history, should_stop=stop.is_set,
                           progress=progress, block_size=block_size_for(cfg))
         except BaseException as e:

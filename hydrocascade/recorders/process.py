@@ -20,12 +20,12 @@ child's message); ``request_open`` sends the request ahead, and the ``open`` aft
 only waits for the answer (the child opens the file while this process goes on). An
 error while writing is raised by the next ``write`` (or by ``close``). The child sends
 nothing on its standard output but these answers (what a library prints goes to
-standard error), ignores SIGINT and SIGTERM (the simulating
-process stops the run and closes the log) and lives in a session of its own. If the
-simulating process dies, the child sees the pipe close, closes the log as interrupted
-and exits. A child serves one run at a time and then waits for the next one of the same
-process (so a process that runs many logged runs imports rerun once); it exits when
-the process that started it exits.
+standard error), ignores SIGINT and SIGTERM (the simulating process stops the run and
+closes the log) and lives in a session of its own. If the simulating process dies, the
+child sees the pipe close, closes the log as interrupted and exits. A child serves one
+run at a time and then waits for the next one of the same process (so a process that
+runs many logged runs imports rerun once); it exits when the process that started it
+exits.
 """
 
 from __future__ import annotations
