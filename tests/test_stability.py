@@ -153,23 +153,29 @@ def test_alpha_is_eigvalsh_of_n2_on_the_two_joint_arm():
 
 def test_alpha_is_eigvalsh_of_n2_at_logged_samples(paper_runs):
     """At logged samples of the paper run (motion and hold), N_2 rebuilt from the log:
-    J-bar from the controller's model at the measured q, z hat, ydot."""
+    J-bar from the controller's model at the measured q, z hat, and the stroke velocity
+    the sample saw, J-bar times the measured qdot (the velocity at the sample's time; the
+    log's ydot is MuJoCo's mean over the last step). Where alpha is K_P the z~ block does
+    not decide it, so every sample with 0 < alpha < K_P is compared too."""
     cfg, res = paper_runs[True]
     h = res.history
-    ct, cs = h["/controller/state"], h["/cylinder/state"]
+    ct = h["/controller/state"]
     dyn = Dynamics(build_model(controller_model_config(cfg)))
     alpha = ct["stability_alpha"]
+    K_P = cfg.controller.gains.K_P
+    between = np.flatnonzero((alpha > 0) & (alpha < K_P * (1 - 1e-9)))
+    assert between.size >= 8, between.size
     rows = [int(np.argmax(alpha)), 1500, 2999, 4500, 7000, 9000, 13500, 20000]
-    rows += list(np.flatnonzero(alpha > 0)[::3000][:4])
+    rows += list(np.flatnonzero(alpha > 0)[::3000][:4]) + list(between)
     compared = 0
     for k in rows:
         dyn.set_state(ct["measured_q"][k], ct["measured_qdot"][k])
         J = dyn.jbar()
-        N = n2_numpy(cfg, J, ct["z_estimate"][k], cs["ydot"][k])
+        N = n2_numpy(cfg, J, ct["z_estimate"][k], J @ ct["measured_qdot"][k])
         want = np.linalg.eigvalsh(N)[0]
         assert abs(alpha[k] - want) <= 1e-9 * np.max(np.abs(N)), (k, alpha[k], want)
-        compared += alpha[k] > 0
-    assert compared >= 4
+        compared += 0 < alpha[k] < K_P * (1 - 1e-9)
+    assert compared == between.size
 
 
 # ------------------------------------------------------------------- V and its parts
@@ -249,9 +255,28 @@ def test_the_residual_set_on_the_paper_runs(paper_runs):
     for name in ("motion", "return"):
         ph = rep["phases"][name]
         assert ph["alpha_max"] > 0 and ph["bound_min"] is not None
-        assert ph["inside_fraction"] > 0.999
+        assert ph["inside_fraction"] > 0.998
         assert "spool_lag" in ph["failed"]  # the lag dominates the force error in motion
         assert ph["V_rose_fraction"] > 0.3
+    # wherever the set has a positive radius the error is inside it; the few samples
+    # outside are where the radius is 0: D-bar = 0 at the row's stroke velocity (MuJoCo's
+    # mean over the last step) while alpha > 0 at the sample's (the velocity at t_k), the
+    # two of opposite signs as the piston reverses (docs/stability.md, "Two velocities")
+    cfg, res = paper_runs[True]
+    h = res.history
+    ct, cs = h["/controller/state"], h["/cylinder/state"]
+    bound = ct["stability_residual_bound"]
+    e = np.abs(h["/arm/state"]["q_error"][:, 0])
+    outside = np.flatnonzero((bound >= 0) & (e > bound))
+    assert outside.size == sum(ph["outside_samples"] for ph in rep["phases"].values())
+    assert np.all(bound[outside] == 0.0)
+    assert np.all(ct["stability_D_bar"][outside] == 0.0)
+    assert np.all(ct["stability_alpha"][outside] > 0.0)
+    dyn = Dynamics(build_model(controller_model_config(cfg)))
+    for k in outside:
+        dyn.set_state(ct["measured_q"][k], ct["measured_qdot"][k])
+        v_sample = float((dyn.jbar() @ ct["measured_qdot"][k])[0])
+        assert v_sample * cs["ydot"][k, 0] < 0.0, (k, v_sample, cs["ydot"][k, 0])
     for name in ("hold", "rest"):
         ph = rep["phases"][name]
         assert ph["alpha_zero_fraction"] == 1.0 and ph["inside"]  # no finite set at rest
