@@ -11,8 +11,8 @@ step calls friction and hydraulics; the compiled loop calls all of them) would
 keep running stale code after one of those modules changed. Every kernel of this
 package is therefore cached under one stamp: the SHA-256 of the sources of all
 kernel modules (:data:`KERNEL_MODULES` and any module of the package or of its
-``controllers`` folder that uses ``@jit``). Editing any of them recompiles every kernel once. The cache goes
-where numba would put it: ``NUMBA_CACHE_DIR`` if set, else the package's
+``controllers`` folder that uses ``@jit``). Editing any of them recompiles every kernel
+once. The cache goes where numba would put it: ``NUMBA_CACHE_DIR`` if set, else the package's
 ``__pycache__`` if writable, else the user's cache directory.
 
 The first compile: with a cold cache (a fresh install, an edit of a kernel
@@ -422,14 +422,18 @@ def cold(configs, limit: int = 4) -> list:
     return [cfg for kind, cfg in _run_kinds(configs, limit).items() if not _is_warm(kind)]
 
 
-def warm_up(configs, limit: int = 4) -> int:
+def warm_up(configs, limit: int = 4, load: bool = False, logs: bool = True) -> int:
     """Compile (or load from numba's cache) in this process every kernel the runs use.
 
     ``configs``: a Config or an iterable of them. For each distinct kind of run among them
-    (at most ``limit``; :func:`cold`: not already warmed up), a short run: a few
-    milliseconds simulated, logged to a temporary MCAP file (its encoder is a kernel too);
-    then a marker beside the cache says so. Returns the number of warm-up runs (0 when
-    the kernels run as plain Python). Errors are left to the real runs, which report them.
+    (at most ``limit``; :func:`cold`: not already warmed up, or every kind with ``load``,
+    which loads the cached kernels into this process, as a pool does before it forks its
+    workers), a short run: a few milliseconds simulated, logged to a temporary MCAP file
+    (its encoder is a kernel too); then a marker beside the cache says so. ``logs``
+    false: runs that write no logs, whose warm-up leaves the MCAP encoder out (and writes
+    no marker: the kind is not warm for runs with logs). Returns the number of warm-up
+    runs (0 when the kernels run as plain Python). Errors are left to the real runs,
+    which report them.
     """
     if not jit_enabled():
         return 0
@@ -441,12 +445,16 @@ def warm_up(configs, limit: int = 4) -> int:
 
     n = 0
     for kind, cfg in _run_kinds(configs, limit).items():
-        if _is_warm(kind):
+        if not load and _is_warm(kind):
             continue
         try:
             sim = Simulation(cfg)
             # two controller samples and two log rows at least: every kernel is called
             sim.n_steps = min(sim.n_steps, max(2 * sim.ctrl_every, 2 * sim.log_every, 16))
+            if not logs:
+                sim.run([], pipeline=False, block_size=2)
+                n += 1
+                continue
             with tempfile.TemporaryDirectory(prefix="hydrocascade-warm-") as d:
                 rec = McapRecorder(Path(d) / "warm.mcap")
                 rec.open(sim.run_info())

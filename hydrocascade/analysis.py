@@ -115,16 +115,25 @@ class MetricsAccumulator:
         self.n += k
         self.sq += np.sum(e * e, axis=0)
         np.maximum(self.maxabs, np.max(np.abs(e), axis=0), out=self.maxabs)
+        # a block inside a phase takes all of its rows, one outside none: only a block
+        # across a phase's edge needs the row by row selection (the same rows either way)
+        t_lo, t_hi = t.min(), t.max()
         for i, (name, t0, t1) in enumerate(self.phases):
-            sel = (t >= t0) & (t < t1)
-            if np.any(sel):
-                es = e[sel]
-                self.ph_n[i] += es.shape[0]
-                self.ph_sq[i] += np.sum(es * es, axis=0)
-                np.maximum(self.ph_max[i], np.max(np.abs(es), axis=0), out=self.ph_max[i])
-                if name in self._tail:
-                    self._tail[name].append((t[sel], es.copy()))
-                    self._trim(self._tail[name], min(t1, t[sel][-1]))
+            if t_hi < t0 or t_lo >= t1:
+                continue
+            if t_lo >= t0 and t_hi < t1:
+                ts, es = t, e
+            else:
+                sel = (t >= t0) & (t < t1)
+                if not np.any(sel):
+                    continue
+                ts, es = t[sel], e[sel]
+            self.ph_n[i] += es.shape[0]
+            self.ph_sq[i] += np.sum(es * es, axis=0)
+            np.maximum(self.ph_max[i], np.max(np.abs(es), axis=0), out=self.ph_max[i])
+            if name in self._tail:
+                self._tail[name].append((ts, es.copy()))
+                self._trim(self._tail[name], min(t1, ts[-1]))
         cyl = block.topics["/cylinder/state"]
         for j, f in enumerate(("p_a", "p_b")):
             np.maximum(self.p_max[j], cyl[f].max(axis=0), out=self.p_max[j])
@@ -415,8 +424,8 @@ def activity_stats(history: dict, cfg, cylinder_names) -> dict:
     Sampled at the log rate: at 1 kHz it resolves the command (held between controller
     samples) exactly and the energy to the row.
     """
+    from ._blockstats import supply_flows
     from .actuators import DP_E, K_A, K_B, P_S, cylinder_table
-    from .hydraulics import orifice_flow
 
     t = history.get("time")
     if t is None or t.size < 2:
@@ -432,10 +441,8 @@ def activity_stats(history: dict, cfg, cylinder_names) -> dict:
         ps, ka, kb, dpe = (float(table[i, c]) for c in (P_S, K_A, K_B, DP_E))
         xi, pai, pbi = x[:, i], pa[:, i], pb[:, i]
         q = np.zeros(xi.shape[0])
-        for r in np.flatnonzero(xi):
-            xr = float(xi[r])
-            q[r] = orifice_flow(ka, xr, ps - float(pai[r]), dpe) if xr > 0.0 else \
-                orifice_flow(kb, -xr, ps - float(pbi[r]), dpe)
+        supply_flows(np.ascontiguousarray(xi), np.ascontiguousarray(pai),
+                     np.ascontiguousarray(pbi), ps, ka, kb, dpe, q)
         energy = float(np.sum(ps * q) * dt)
         signs = np.sign(xi[xi != 0.0])
         reversals = int(np.count_nonzero(np.diff(signs))) if signs.size > 1 else 0

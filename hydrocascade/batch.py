@@ -30,13 +30,18 @@ experiments ``paper``, ``friction-map`` and ``friction-dynamic``) comes from
 :func:`process_pool`: the kernels are compiled (or loaded from numba's cache) once in
 this process while the workers start, and the workers wait for that before their first
 run, so that a first run on a fresh install compiles once, not once per worker; and
-every worker simulates on one thread.
+every worker simulates on one thread. With the ``fork`` start method (the default of
+:func:`default_context` on Linux when the calling process runs no other thread) the
+workers are copies of this process made after it has loaded the kernels: they start
+with the package imported and the kernels in memory, and load nothing themselves.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
+import sys
 import threading
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -52,15 +57,36 @@ WARM_UP_TIMEOUT = 600.0
 
 def default_context(start_method: str | None = None):
     """The multiprocessing context of the package's pools: ``start_method``, else
-    forkserver where available, else spawn."""
+    ``fork`` on Linux when this process runs no thread besides its main thread
+    (:func:`process_pool` then loads the kernels before it forks: the workers start at
+    once, with nothing to import or load), else forkserver where available, else spawn.
+
+    ``fork`` is taken only where it is safe: on Linux (not on macOS, where system
+    libraries do not survive it) and with no other Python thread that could hold a lock
+    at the moment of the fork; a process with threads (a notebook, a Ray driver, a
+    program of its own) gets forkserver, whose workers start as fresh processes.
+    """
     if start_method is None:
-        start_method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+        if _fork_is_safe():
+            start_method = "fork"
+        elif "forkserver" in mp.get_all_start_methods():
+            start_method = "forkserver"
+        else:
+            start_method = "spawn"
     return mp.get_context(start_method)
+
+
+def _fork_is_safe() -> bool:
+    return (sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
+            and threading.active_count() == 1)
 
 
 def _worker_init() -> None:
     # one simulation thread per worker: the cores run the other workers
     os.environ["HYDROCASCADE_PIPELINE"] = "0"
+    # a forked worker starts with its parent's handlers: those of a fresh process instead
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _gated_init(ready, initializer, initargs) -> None:
@@ -79,7 +105,7 @@ def _gated_init(ready, initializer, initargs) -> None:
 
 def process_pool(workers: int, warm: Config | Iterable[Config] | None = None, *,
                  mp_context=None, initializer: Callable | None = None,
-                 initargs: tuple = ()) -> ProcessPoolExecutor:
+                 initargs: tuple = (), logs: bool = True) -> ProcessPoolExecutor:
     """A ProcessPoolExecutor of ``workers`` processes whose workers find the kernels compiled.
 
     ``warm``: the configuration(s) the pool will run (:func:`hydrocascade._jit.warm_up`
@@ -89,30 +115,46 @@ def process_pool(workers: int, warm: Config | Iterable[Config] | None = None, *,
     before its ``initializer`` and first task, then loads the kernels from numba's cache.
     Every worker simulates on one thread (``HYDROCASCADE_PIPELINE=0``: the pipelined loop
     of :meth:`hydrocascade.sim.Simulation.run` is off, the other cores run the others).
-    With a warm cache the workers start at once. With the ``fork`` start method the warm-up
-    runs first (no thread is running when the workers are forked). ``mp_context``:
-    default :func:`default_context`.
+    With a warm cache the workers start at once. With the ``fork`` start method the
+    kernels of every kind of run in ``warm`` are compiled or loaded here first, with no
+    thread running, and the workers are forked at once (before this returns) from this
+    process with the kernels in memory (``logs`` false: runs that write no logs, for which
+    the log encoder's kernels are left out). ``mp_context``: default
+    :func:`default_context`.
     """
     from ._jit import cold, warm_up
 
     ctx = mp_context or default_context()
     ready = None
-    todo = cold(warm) if warm is not None and workers >= 2 else []
+    fork = ctx.get_start_method() == "fork"
+    if fork:
+        from . import sim  # noqa: F401 - imported once here, not in every worker
+
+        if warm is not None:
+            warm_up(warm, load=True, logs=logs)
+    todo = cold(warm) if warm is not None and workers >= 2 and not fork else []
     if todo:
-        if ctx.get_start_method() == "fork":
-            warm_up(todo)
-        else:
-            ready = ctx.Event()
+        ready = ctx.Event()
 
-            def run() -> None:
-                try:
-                    warm_up(todo)
-                finally:
-                    ready.set()
+        def run() -> None:
+            try:
+                warm_up(todo)
+            finally:
+                ready.set()
 
-            threading.Thread(target=run, name="hydrocascade-warm-up", daemon=True).start()
-    return ProcessPoolExecutor(workers, mp_context=ctx, initializer=_gated_init,
-                               initargs=(ready, initializer, initargs))
+        threading.Thread(target=run, name="hydrocascade-warm-up", daemon=True).start()
+    ex = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_gated_init,
+                             initargs=(ready, initializer, initargs))
+    if fork:
+        # fork every worker now, from this state (the output buffers flushed, so that no
+        # worker writes out a copy of what is pending)
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (AttributeError, OSError, ValueError):
+                pass
+        ex.submit(os.getpid).result()
+    return ex
 
 
 def run_one(config_toml: str, out_dir: str | None, logs: bool = True,

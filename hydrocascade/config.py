@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import math
 import re
 import textwrap
@@ -574,10 +575,17 @@ def _coerce(key: str, value: Any, typ, meta) -> Any:
     return value
 
 
+@functools.cache
+def _type_hints(cls) -> dict:
+    """``get_type_hints(cls)``, evaluated once per class (it compiles every annotation
+    anew on each call; the result is only read)."""
+    return get_type_hints(cls)
+
+
 def _build(cls, data: dict, prefix: str, base=None):
     """An instance of ``cls`` from ``base`` (default: cls()) updated and checked by ``data``."""
     base = cls() if base is None else base
-    hints = get_type_hints(cls)
+    hints = _type_hints(cls)
     names = {f.name: f for f in fields(cls)}
     for k in data:
         if k not in names:

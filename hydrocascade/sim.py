@@ -45,6 +45,16 @@ import mujoco
 import numpy as np
 
 from . import __version__
+from ._blockstats import (
+    CLEAN,
+    N_CAVITATION,
+    N_END_STOP,
+    N_SATURATION,
+    S_CONTACTS,
+    S_HAS_PREV,
+    S_LAST_NS,
+    block_check,
+)
 from ._loop import (  # noqa: F401
     BAD_COMMAND,
     BLOCK_FULL,
@@ -315,6 +325,7 @@ class Simulation:
             arm.actuator_ids, arm.l_min
 
         env = self.envelope.reset()
+        checker = _BlockChecker(env, arm, act, events)
         status, reason = "ok", None
         wall0 = time.perf_counter()
         t = float(d.time)
@@ -372,10 +383,6 @@ class Simulation:
                 history.append(block.copy())
             b.rows = 0
 
-        def account(b: _LogBuffer):
-            events["cavitation_samples"] += b.count_cavitation(act.cyl[:, P_MIN])
-            events["end_stop_samples"] += b.count_end_stop(act.cyl[:, STROKE])
-            events["valve_saturation_samples"] += b.count_saturation(act.cyl[:, U_MAX])
 
         pool = ThreadPoolExecutor(1, thread_name_prefix="hydrocascade-loop") if pipeline \
             else None
@@ -410,12 +417,10 @@ class Simulation:
                 t = buf.t_end
                 if code == DONE:  # the final partial block
                     if buf.rows:
-                        _check_envelope(buf, env, arm, act)
-                        account(buf)
+                        checker.check(buf)
                         flush(buf)
                     break
-                _check_envelope(buf, env, arm, act)
-                account(buf)
+                checker.check(buf)
                 nw = _warning_count(d) - warn0
                 if nw > env.max_warnings:
                     raise Diverged(f"MuJoCo reported {nw} warning(s) at t = {t:.3f} s "
@@ -455,6 +460,7 @@ class Simulation:
             discard_ahead()
             if pool is not None:
                 pool.shutdown(wait=True)
+        checker.finish()
         events["mujoco_warnings"] = _warning_count(d) - warn0
         env.merge_into(events)
         hist = _concat(history, arm) if history is not None else None
@@ -586,6 +592,78 @@ def mujoco_warning_texts(d, before: np.ndarray) -> list[str]:
     """MuJoCo's text of each kind of warning counted in ``d`` since the counts ``before``."""
     return [mujoco.mju_warningText(i, int(d.warning.lastinfo[i]))
             for i in np.flatnonzero(d.warning.number > before)]
+
+
+class _BlockChecker:
+    """The envelope checks and event counts of a run's blocks: the compiled
+    :func:`hydrocascade._blockstats.block_check` for a clean block, and for any other the
+    Python checks (:func:`_check_envelope`, which stop the run with their message) and
+    counts. ``events``: the run's event counts, added to by :meth:`finish`."""
+
+    def __init__(self, env: _Envelope, arm: ArmModel, act: Actuators, events: dict):
+        self.env, self.arm, self.act, self.events = env, arm, act, events
+        n = arm.n_cylinders
+        self.stroke = np.ascontiguousarray(arm.stroke, dtype=float)
+        self.p_min = np.ascontiguousarray(act.cyl[:, P_MIN], dtype=float)
+        self.stroke_events = np.ascontiguousarray(act.cyl[:, STROKE], dtype=float)
+        self.u_max = np.ascontiguousarray(act.cyl[:, U_MAX], dtype=float)
+        self.state = np.zeros(3, dtype=np.int64)
+        self.max_speed = np.zeros(1)
+        self.prev_c = np.zeros(n, dtype=np.uint8)
+        self.prev_v = np.zeros(n)
+        self.counts = np.zeros(3, dtype=np.int64)
+        self._load()
+
+    def _load(self) -> None:
+        """The envelope's state into the kernel's arrays (they hold it from now on)."""
+        env = self.env
+        self.state[S_LAST_NS] = env.last_time_ns
+        self.state[S_HAS_PREV] = env.prev_contact is not None
+        self.state[S_CONTACTS] = env.contacts
+        self.max_speed[0] = env.max_speed
+        if env.prev_contact is not None:
+            self.prev_c[:] = env.prev_contact
+            self.prev_v[:] = env.prev_ydot
+        self._in_env = False
+
+    def _store(self) -> None:
+        """The kernel's state back into the envelope (which holds it from now on)."""
+        if self._in_env:
+            return
+        env = self.env
+        env.last_time_ns = int(self.state[S_LAST_NS])
+        env.contacts = int(self.state[S_CONTACTS])
+        env.max_speed = float(self.max_speed[0])
+        if self.state[S_HAS_PREV]:
+            env.prev_contact = self.prev_c.astype(bool)
+            env.prev_ydot = self.prev_v.copy()
+        self._in_env = True
+
+    def check(self, buf: _LogBuffer) -> None:
+        """Check the block (raises :class:`Diverged` as :func:`_check_envelope` does) and
+        count its events."""
+        env = self.env
+        if not self._in_env and block_check(
+                buf.data, buf.time_ns, buf.rows, buf.col, env.p_max, env.impact_speed,
+                env.y_overtravel, self.stroke, self.p_min, self.stroke_events, self.u_max,
+                self.state, self.max_speed, self.prev_c, self.prev_v, self.counts) == CLEAN:
+            return
+        self._store()
+        _check_envelope(buf, env, self.arm, self.act)
+        ev, act = self.events, self.act
+        ev["cavitation_samples"] += buf.count_cavitation(act.cyl[:, P_MIN])
+        ev["end_stop_samples"] += buf.count_end_stop(act.cyl[:, STROKE])
+        ev["valve_saturation_samples"] += buf.count_saturation(act.cyl[:, U_MAX])
+        self._load()
+
+    def finish(self) -> None:
+        """The counts into ``events``, the state into the envelope (the run is over)."""
+        self._store()
+        ev = self.events
+        for key, i in (("cavitation_samples", N_CAVITATION), ("end_stop_samples", N_END_STOP),
+                       ("valve_saturation_samples", N_SATURATION)):
+            ev[key] += int(self.counts[i])
+        self.counts[:] = 0
 
 
 def _finite_rows(buf: _LogBuffer) -> int:

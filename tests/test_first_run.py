@@ -43,21 +43,27 @@ POOL_SCRIPT = textwrap.dedent('''
 
 
     def worker(toml):
+        """What this worker compiled for its run (a forked worker starts with the counts
+        of its parent)."""
         from hydrocascade.config import load_config_text
         from hydrocascade.sim import Simulation
 
+        before = compiled()
         Simulation(load_config_text(toml)).run()
-        return compiled()
+        return {k: n - before.get(k, 0) for k, n in compiled().items()
+                if n > before.get(k, 0)}
 
 
     if __name__ == "__main__":
-        from hydrocascade.batch import process_pool
+        from hydrocascade.batch import default_context, process_pool
         from hydrocascade.config import load_config, to_toml
 
         cfg = load_config(None, ["simulation.duration=0.05"])
-        with process_pool(2, cfg) as pool:
+        ctx = default_context(sys.argv[1] if len(sys.argv) > 1 else None)
+        with process_pool(2, cfg, mp_context=ctx) as pool:
             workers = list(pool.map(worker, [to_toml(cfg)] * 2))
-        print(json.dumps({"workers": workers, "parent": compiled()}))
+        print(json.dumps({"workers": workers, "parent": compiled(),
+                          "start_method": ctx.get_start_method()}))
 ''')
 
 
@@ -90,8 +96,9 @@ def test_compile_notice_once_when_cold_and_workers_load_the_cache(tmp_path):
     script = tmp_path / "pool_check.py"
     script.write_text(POOL_SCRIPT)
 
-    # cold: the parent compiles once (and says so, once); the workers compile nothing
-    cold = _run([str(script)], cache)
+    # cold: the parent compiles once (and says so, once) while the workers start as fresh
+    # processes; the workers compile nothing
+    cold = _run([str(script), "forkserver"], cache)
     assert cold.returncode == 0, cold.stderr
     assert cold.stderr.count(COMPILE_NOTICE) == 1, cold.stderr
     got = json.loads(cold.stdout)
@@ -99,11 +106,15 @@ def test_compile_notice_once_when_cold_and_workers_load_the_cache(tmp_path):
     assert "hydrocascade._loop.run_steps" in got["parent"]
     assert any(p.name.startswith("hydrocascade-warm-") for p in cache.rglob("*"))
 
-    # warm: nothing compiled, no notice, no warm-up in the parent either
-    warm = _run([str(script)], cache)
-    assert warm.returncode == 0, warm.stderr
-    assert COMPILE_NOTICE not in warm.stderr
-    assert json.loads(warm.stdout) == {"workers": [{}, {}], "parent": {}}
+    # warm: nothing compiled, no notice, in the parent (which loads the kernels before it
+    # forks, the default on Linux) or in the workers (forked, or fresh processes)
+    for method in ([None, "forkserver"] if sys.platform.startswith("linux") else [None]):
+        warm = _run([str(script)] + ([method] if method else []), cache)
+        assert warm.returncode == 0, warm.stderr
+        assert COMPILE_NOTICE not in warm.stderr
+        got = json.loads(warm.stdout)
+        assert (got["workers"], got["parent"]) == ([{}, {}], {}), got
+        assert method is not None or got["start_method"] == "fork"
     run = _run(["-m", "hydrocascade", "simulate", "--duration", "0.05", "--no-rerun",
                 "--out", str(tmp_path / "run")], cache)
     assert run.returncode == 0, run.stderr

@@ -90,6 +90,40 @@ def _kinematics(cfg):
     return _KINEMATICS[key]
 
 
+#: whether the reference stays inside the stroke (None, or the ConfigError's message),
+#: by :func:`_stroke_key` (at most this many kept)
+_STROKE_CHECKS: dict = {}
+STROKE_CACHE_SIZE = 32
+
+
+def _stroke_key(cfg) -> tuple:
+    """What :func:`hydrocascade.model.check_reference_in_stroke` reads: the rig, the
+    reference and the run's length (:func:`hydrocascade.gains.kinematics_key`) and whether
+    the controller follows a reference."""
+    from ..gains import kinematics_key
+
+    return kinematics_key(cfg), cfg.controller.kind
+
+
+def _check_stroke(sim, cfg) -> None:
+    """:func:`hydrocascade.model.check_reference_in_stroke` of the run, decided once per
+    distinct rig and reference in this process (it raises the same ConfigError)."""
+    from ..model import check_reference_in_stroke
+
+    key = _stroke_key(cfg)
+    if key not in _STROKE_CHECKS:
+        if len(_STROKE_CHECKS) >= STROKE_CACHE_SIZE:
+            _STROKE_CHECKS.clear()
+        try:
+            check_reference_in_stroke(sim.arm, cfg, sim.trajectory)
+        except ConfigError as e:
+            _STROKE_CHECKS[key] = str(e)
+        else:
+            _STROKE_CHECKS[key] = None
+    if _STROKE_CHECKS[key] is not None:
+        raise ConfigError(_STROKE_CHECKS[key])
+
+
 def run_sample(task: dict) -> dict:
     """Run one sample (a worker: local process or Ray task); its result row.
 
@@ -98,15 +132,14 @@ def run_sample(task: dict) -> dict:
     cluster nodes that do not share the driver's disk), gain_conditions.
 
     The row is a function of the configuration alone: what a worker remembers between
-    samples (the reference kinematics of the gain conditions, by everything they depend
-    on) gives what computing it anew gives. Without logs only the fields that the row's
-    statistics read are kept of the run's history
-    (:class:`hydrocascade.analysis.HistoryRecorder`).
+    samples (the reference kinematics of the gain conditions and whether the reference
+    stays inside the cylinders' strokes, each by everything it depends on) gives what
+    computing it anew gives. Without logs only the fields that the row's statistics read
+    are kept of the run's history (:class:`hydrocascade.analysis.HistoryRecorder`).
     """
     os.environ["HYDROCASCADE_PIPELINE"] = "0"  # one thread per worker: the cores run others
     from ..analysis import HistoryRecorder
     from ..config import load_config_text
-    from ..model import check_reference_in_stroke
     from ..runner import run_to_directory
     from ..sim import Simulation
 
@@ -128,7 +161,7 @@ def run_sample(task: dict) -> dict:
         try:
             if logs == "none":
                 sim = Simulation(cfg)
-                check_reference_in_stroke(sim.arm, cfg, sim.trajectory)
+                _check_stroke(sim, cfg)
                 kept = HistoryRecorder()
                 res = sim.run(recorders=[kept])
                 history = kept.history()
@@ -454,13 +487,52 @@ def _warm_configs(tasks: list[dict], limit: int = 8):
             continue
 
 
+def _preload(tasks: list[dict], limit: int = 8) -> None:
+    """What each worker would do first, done once in the parent of forked workers (they
+    start with it): the code digest, the reference kinematics of the gain conditions
+    and the stroke checks of the first ``limit`` samples' rigs and references, and the
+    compiled valve flows of the row's statistics loaded."""
+    import numpy as np
+
+    from .._blockstats import supply_flows
+    from ..gains import evaluate  # noqa: F401 - imported here, not in every worker
+    from ..sim import Simulation
+
+    code_digest()
+    z = np.zeros(1)
+    supply_flows(z, z, z, 1.0, 1.0, 1.0, 1.0, np.zeros(1))
+    seen = set()
+    for t in tasks[:limit]:
+        try:
+            cfg = _load(t)
+            key = _stroke_key(cfg)
+            if key in seen:
+                continue
+            seen.add(key)
+            if t.get("gain_conditions", True) and cfg.controller.kind == "cascade":
+                _kinematics(cfg)
+            if t.get("logs", "none") == "none":
+                _check_stroke(Simulation(cfg), cfg)
+        except Exception:  # noqa: BLE001 - that sample's own run says why
+            continue
+
+
+def _load(task: dict):
+    from ..config import load_config_text
+
+    return load_config_text(task["config_toml"], source=f"sample {task['index']}")
+
+
 def _run_local(tasks: list[dict], jobs: int, accept, start_method: str | None) -> None:
     from concurrent.futures import FIRST_COMPLETED, wait
 
     from ..batch import default_context, process_pool
 
-    ex = process_pool(jobs, _warm_configs(tasks), mp_context=default_context(start_method),
-                      initializer=_pool_init)
+    ctx = default_context(start_method)
+    if ctx.get_start_method() == "fork":
+        _preload(tasks)
+    ex = process_pool(jobs, _warm_configs(tasks), mp_context=ctx, initializer=_pool_init,
+                      logs=any(t.get("logs", "none") != "none" for t in tasks))
     pending = set()
     try:
         # keep a bounded number of tasks in flight (memory flat in the study's size)

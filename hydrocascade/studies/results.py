@@ -46,8 +46,9 @@ def flatten(d: dict, prefix: str = "") -> dict:
 def run_columns(cfg: Config, res, history: dict | None = None, gain_conditions: bool = True,
                 kinematics=None) -> dict:
     """The columns of one run's row: status, reason, t_end, the summary's metrics and
-    events, the friction estimate over the holds the residual set and the valves' activity (from ``history``,
-    default the run's own, if kept), and with ``gain_conditions`` the gain conditions.
+    events, the friction estimate over the holds, the residual set and the valves'
+    activity (from ``history``, default the run's own, if kept), and with
+    ``gain_conditions`` the gain conditions.
 
     ``res``: the :class:`hydrocascade.sim.RunResult` of ``cfg``; ``history``: at least
     :data:`hydrocascade.analysis.RUN_STATS_FIELDS`; ``kinematics``: a function giving
