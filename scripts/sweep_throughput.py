@@ -10,7 +10,10 @@ everything a user waits for: starting the workers, the runs, the results table.
 "runs/min" is what the command prints (samples over its wall time from the first
 sample's submission to the table written); "steady" is J x 60 s over the mean time a
 worker spent per sample (the table's ``wall_time``), the rate without the start-up;
-"wall" is the whole command, process start and study validation included.
+"wall" is the whole command, process start and study validation included, and "CPU"
+the CPU time of the command and every process it started (the workers), per sample: what
+a run costs the machine, which the other jobs of a shared machine change far less than
+the wall time (on Linux; elsewhere only the processes the command itself waits for).
 
 ``--dt``/``--substeps`` set ``simulation.timestep`` and ``simulation.hydraulic_substeps``
 of every run (``--dt 0.001 --substeps 8``: a 1 ms MuJoCo step with 8 hydraulic
@@ -53,10 +56,36 @@ steps = {samples}
 RATE = re.compile(r"\(([0-9.]+) runs/min\)")
 
 
+def _become_subreaper() -> bool:
+    """Linux: the processes the commands leave behind (a forkserver and its workers) come
+    back to this process, which waits for them, so their CPU time is counted too."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0) == 0  # SUBREAPER
+    except (OSError, AttributeError):
+        return False
+
+
+def _reap(timeout: float = 30.0) -> None:
+    """Wait for the descendants that outlived the command (they exit with it)."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        try:
+            pid, _ = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            time.sleep(0.02)
+
+
 def measure(tmp: Path, samples: int, jobs: int, overrides: list[str],
             source: str | None) -> dict:
     """One fresh ``hydrocascade sweep`` command; its rates."""
     import csv
+    import resource
 
     spec = tmp / f"study-{samples}.toml"
     spec.write_text(SPEC.format(samples=samples))
@@ -71,9 +100,13 @@ def measure(tmp: Path, samples: int, jobs: int, overrides: list[str],
         env["PYTHONPATH"] = os.pathsep.join([str(Path(source).resolve()),
                                             *filter(None, [env.get("PYTHONPATH")])])
     load = os.getloadavg()[0]
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp)
     wall = time.perf_counter() - t0
+    _reap()
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)}: exit {r.returncode}\n{r.stderr}")
     m = RATE.search(r.stdout)
@@ -87,7 +120,7 @@ def measure(tmp: Path, samples: int, jobs: int, overrides: list[str],
     per_run = statistics.fmean(float(row["wall_time"]) for row in rows)
     shutil.rmtree(out, ignore_errors=True)
     return {"per_min": float(m.group(1)), "wall": wall, "per_run": per_run,
-            "steady": jobs * 60.0 / per_run, "load": load}
+            "steady": jobs * 60.0 / per_run, "cpu_per_run": cpu / samples, "load": load}
 
 
 def _fmt(vals: list[float], digits: int = 1) -> str:
@@ -113,6 +146,9 @@ def main() -> None:
         overrides.append(f"simulation.timestep={args.dt!r}")
     if args.substeps is not None:
         overrides.append(f"simulation.hydraulic_substeps={args.substeps}")
+    if not _become_subreaper():
+        print("note: the CPU time counts only the processes the command waits for",
+              file=sys.stderr)
     sources = args.source or [None]
     results: dict[str, list[dict]] = {str(s): [] for s in sources}
     with tempfile.TemporaryDirectory(prefix="hydrocascade-sweep-throughput-") as d:
@@ -123,7 +159,8 @@ def main() -> None:
                 results[str(s)].append(res)
                 print(f"repeat {rep + 1}/{args.repeats} source {s or 'installed'}: "
                       f"{res['per_min']:.1f} runs/min ({res['steady']:.1f} steady, "
-                      f"{res['per_run']:.3f} s per run, load {res['load']:.2f})",
+                      f"{res['per_run']:.3f} s per run, {res['cpu_per_run']:.3f} s CPU per "
+                      f"run, load {res['load']:.2f})",
                       file=sys.stderr, flush=True)
     setting = ", ".join(overrides) or "the default configuration"
     print(f"{args.samples} samples of the paper's 24 s run ({setting}), --logs none, "
@@ -131,12 +168,14 @@ def main() -> None:
           f"{os.cpu_count()} cores")
     print()
     print("| source | runs/min | runs/min steady | s per run in a worker | command wall [s] "
-          "| load before |")
-    print("|---|---:|---:|---:|---:|---:|")
+          "| CPU s per run | load before |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for s, rs in results.items():
         print(f"| {s if s != 'None' else 'installed'} | {_fmt([r['per_min'] for r in rs])} "
               f"| {_fmt([r['steady'] for r in rs])} | {_fmt([r['per_run'] for r in rs], 3)} "
-              f"| {_fmt([r['wall'] for r in rs], 2)} | {_fmt([r['load'] for r in rs], 2)} |")
+              f"| {_fmt([r['wall'] for r in rs], 2)} "
+              f"| {_fmt([r['cpu_per_run'] for r in rs], 3)} "
+              f"| {_fmt([r['load'] for r in rs], 2)} |")
     if args.json:
         Path(args.json).write_text(json.dumps(
             {"samples": args.samples, "jobs": args.jobs, "overrides": overrides,

@@ -27,8 +27,8 @@ sigma2 of |f| = g_ss(v) + sigma2 |v| are fitted by bounded least squares
 * ``friction_map.png``: points, fitted curves and the true curve (Fig. 7), on a
   linear and on a logarithmic velocity axis.
 
-The runs go through a pool of 2 worker processes (forkserver, or spawn;
-:func:`hydrocascade.batch.process_pool`: the kernels are compiled once, before the
+The runs go through a pool of 2 worker processes
+(:func:`hydrocascade.batch.process_pool`: the kernels are compiled once, before the
 workers' first run), each run also reduced to its point in the worker (log read back
 from run.mcap).
 ``--quick`` runs a reduced grid (6 speeds per direction, shorter windows).

@@ -6,11 +6,11 @@ identical but for ``controller.friction_compensation``:
 * ``OUT/with_compensation/``: the cascade controller with the LuGre friction observer;
 * ``OUT/without_compensation/``: the same controller with f_f hat = 0.
 
-They run side by side in two worker processes (``forkserver`` start method, or
-``spawn`` where forkserver is unavailable; :func:`hydrocascade.batch.process_pool`,
-which compiles the kernels once, here, while the workers start) through
-:func:`hydrocascade.runner.run_to_directory`, each writing a complete run
-directory; on a terminal one progress line follows both (the slower of the two),
+They run side by side in two worker processes (:func:`hydrocascade.batch.process_pool`
+with :func:`hydrocascade.batch.default_context`: forked from this process once it has the
+kernels on Linux, otherwise forkserver or spawn, the kernels compiled once, here, while
+the workers start) through :func:`hydrocascade.runner.run_to_directory`, each writing a
+complete run directory; on a terminal one progress line follows both (the slower of the two),
 as ``hydrocascade simulate`` shows one run. Everything after that is computed from
 the logs, read back from ``run.mcap`` (nothing is taken from the simulations' memory):
 
