@@ -383,7 +383,6 @@ class Simulation:
                 history.append(block.copy())
             b.rows = 0
 
-
         pool = ThreadPoolExecutor(1, thread_name_prefix="hydrocascade-loop") if pipeline \
             else None
         pending: list = []  # the block being simulated ahead: (buffer index, future)
