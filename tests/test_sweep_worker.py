@@ -186,7 +186,8 @@ def test_the_pool_forks_only_a_single_threaded_process():
 
     from hydrocascade.batch import default_context
 
-    assert default_context().get_start_method() == "fork"
+    if threading.active_count() == 1:  # (a test runner may have threads of its own)
+        assert default_context().get_start_method() == "fork"
     assert default_context("spawn").get_start_method() == "spawn"
     stop = threading.Event()
     t = threading.Thread(target=stop.wait)
