@@ -142,7 +142,8 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
                      progress: Callable[[float, float], None] | None = None,
                      handle_signals: bool = True, force: bool = False,
                      keep_history: bool = False,
-                     background_logs: bool | None = None) -> RunOutcome:
+                     background_logs: bool | None = None,
+                     on_start: Callable[[], None] | None = None) -> RunOutcome:
     """Simulate ``cfg`` and write its run directory.
 
     Bad input raises ConfigError before anything is written: the output directory,
@@ -156,6 +157,8 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
     by a log-writing process (rerun is imported there, while this process sets the run
     up) and ``run.mcap`` on a thread, one block behind the simulation; the files are the
     same. The result's ``wall_time`` runs until the logs are closed.
+
+    ``on_start``: called once the logs are open, right before the simulation starts.
     """
     out = Path(out)
     check_out_dir(out, force)
@@ -200,6 +203,11 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
                     (out / f).unlink()
             created.append(out / "config.toml")
             _write_atomic(out / "config.toml", to_toml(cfg))
+            if use_process:  # the log writer opens run.rrd while run.mcap is set up
+                from .recorders.process import ProcessRecorder
+                created.append(out / "run.rrd")
+                recorders.append(ProcessRecorder("rerun", out / "run.rrd"))
+                recorders[-1].request_open(info)
             if mcap and cfg.logging.mcap:
                 from .recorders.mcap_log import McapRecorder
                 created.append(out / "run.mcap")
@@ -207,12 +215,8 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
                 if background:
                     from .recorders.background import ThreadedRecorder
                     rec = ThreadedRecorder(rec, name="hydrocascade-mcap")
-                recorders.append(rec)
-            if use_process:
-                from .recorders.process import ProcessRecorder
-                created.append(out / "run.rrd")
-                recorders.append(ProcessRecorder("rerun", out / "run.rrd"))
-            elif rerun and cfg.logging.rerun:
+                recorders.insert(0, rec)  # run.mcap first, as in line
+            if rerun and cfg.logging.rerun and not use_process:
                 from .recorders.rerun_log import RerunRecorder
                 created.append(out / "run.rrd")
                 recorders.append(RerunRecorder(out / "run.rrd"))
@@ -238,6 +242,8 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
         # the run counts MuJoCo's warnings from at least 1 (nothing printed or logged)
         warnings_before = np.maximum(sim.d.warning.number, 1)
         try:
+            if on_start is not None:
+                on_start()
             res = sim.run(recorders, keep_history=keep_history, should_stop=stop.is_set,
                           progress=progress, block_size=block_size_for(cfg))
         except BaseException as e:

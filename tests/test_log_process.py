@@ -91,6 +91,39 @@ def test_an_error_opening_is_raised_by_open(tmp_path):
     assert _content(tmp_path / "ok.rrd")
 
 
+def test_an_open_requested_ahead_is_answered_by_open_or_settled_by_close(tmp_path):
+    """request_open() returns at once (the child opens the file meanwhile); open() waits
+    for its answer and raises its error; close() without open() still finishes the file."""
+    from hydrocascade.recorders.process import ProcessRecorder, RecorderProcessError
+    from hydrocascade.recorders.rerun_log import RerunRecorder
+
+    info = synth.make_info()
+    blocks = synth.make_blocks(info, duration=0.2)
+    rec = ProcessRecorder("rerun", tmp_path / "ahead.rrd")
+    rec.request_open(info)
+    with pytest.raises(RuntimeError, match="already open"):
+        rec.request_open(info)
+    _write(rec, info, blocks)  # open() takes the answer of the request
+    _write(RerunRecorder(tmp_path / "here.rrd"), info, blocks)
+    here, ahead = _content(tmp_path / "here.rrd"), _content(tmp_path / "ahead.rrd")
+    assert {k: v for k, v in here.items() if k != ("/__properties", True)} == \
+        {k: v for k, v in ahead.items() if k != ("/__properties", True)}
+
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    bad = ProcessRecorder("rerun", blocker / "run.rrd")
+    bad.request_open(info)  # the error is the child's answer, raised by open()
+    with pytest.raises(RecorderProcessError, match="Error"):
+        bad.open(info)
+    bad.close("ok")
+
+    never = ProcessRecorder("rerun", tmp_path / "never.rrd")
+    never.request_open(info)
+    never.close("diverged", "no run after all")
+    status = " ".join(_content(tmp_path / "never.rrd").get(("/run/status", False), []))
+    assert "no run after all" in status, status
+
+
 def test_a_bad_block_is_refused_here(tmp_path):
     from hydrocascade.recorders.process import ProcessRecorder
 
@@ -163,6 +196,74 @@ def test_when_the_simulating_process_dies_the_child_closes_the_log_and_exits(tmp
     n = sum(c.to_record_batch().num_rows for c in reader.stream().to_chunks()
             if c.entity_path == "/arm/state/q/shoulder" and not c.is_static)
     assert n == 1000  # every row that reached the pipe was written
+
+
+_FORK_DRIVER = textwrap.dedent("""
+    import os, sys, threading, time
+    sys.path.insert(0, sys.argv[3])
+    from hydrocascade.recorders import process
+    if sys.argv[2] == "thread":  # a second thread: a fork is refused
+        threading.Thread(target=time.sleep, args=(30,), daemon=True).start()
+    elif sys.argv[2] == "imported":  # the recorder's library already here: refused too
+        import rerun  # noqa: F401
+    elif sys.argv[2] == "fork fails":  # no process to be had by forking: an interpreter
+        def no_fork():
+            raise BlockingIOError(11, "Resource temporarily unavailable")
+        os.fork = no_fork
+    process.prestart("rerun", fork=True)
+    child = process._idle[0]
+    import synthetic_run as synth
+    info = synth.make_info()
+    rec = process.ProcessRecorder("rerun", sys.argv[1])
+    rec.open(info)
+    for b in synth.make_blocks(info, duration=0.3, block_s=0.1):
+        rec.write(b)
+    rec.close("ok")
+    assert rec._child is None and child in process._idle  # the prestarted child wrote it
+    with open(f"/proc/{child.proc.pid}/maps") as f:  # its native libraries
+        maps = f.read()
+    print(type(child.proc).__name__, child.proc.pid, os.getsid(child.proc.pid),
+          "mujoco" in maps, "llvmlite" in maps, "rerun" in maps, flush=True)
+""")
+
+
+@pytest.mark.parametrize("mode", ["plain", "thread", "imported", "fork fails"])
+def test_the_command_line_forks_its_log_writer_where_it_is_safe(tmp_path, mode):
+    """prestart(fork=True), as the command line calls it first thing: in a process with one
+    thread (OpenBLAS's own threads count: the command line asks for none) that has not
+    imported rerun, the child is forked from it (numpy imported); otherwise a new
+    interpreter. Either way the recording is the one written here, and
+    the child lives in a session of its own and is gone when the process has exited."""
+    from hydrocascade.recorders.rerun_log import RerunRecorder
+
+    path = tmp_path / "run.rrd"
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")  # as the command line sets it
+    p = subprocess.run([sys.executable, "-c", _FORK_DRIVER, str(path), mode,
+                        str(Path(__file__).parent)], capture_output=True, text=True,
+                       timeout=120, cwd=tmp_path, env=env)
+    assert p.returncode == 0, p.stderr[-2000:]
+    kind, pid, sid, mujoco, llvm, rerun = p.stdout.split()
+    assert kind == ("_Forked" if mode == "plain" else "Popen"), kind
+    assert sid == pid  # a session of its own
+    # rerun's libraries, and neither MuJoCo's nor numba's (forked before they were loaded)
+    assert (mujoco, llvm, rerun) == ("False", "False", "True")
+    for _ in range(100):
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        raise AssertionError("the log writer outlived its process")
+    info = synth.make_info()
+    _write(RerunRecorder(tmp_path / "here.rrd"), info,
+           synth.make_blocks(info, duration=0.3, block_s=0.1))
+    here, there = _content(tmp_path / "here.rrd"), _content(path)
+    assert here.keys() == there.keys()
+    for key in here:
+        if key in {("/__properties", True)}:  # the creation time
+            continue
+        assert here[key] == there[key], key
 
 
 def test_a_run_directory_through_the_child_and_in_process_hold_the_same_recording(tmp_path):
