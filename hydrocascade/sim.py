@@ -72,7 +72,7 @@ from .controllers import build_controller
 from .controllers.api import Measurement, Truth
 from .logfields import DEFAULT_TABLE, FieldTable, fields_for
 from .model import ArmModel, Dynamics, build_model
-from .recorders.base import LogBlock, Recorder, RunInfo
+from .recorders.base import LogBlock, Recorder, RunInfo, row_layout
 from .sensors import Sensors
 from .trajectory import make_trajectory
 
@@ -721,6 +721,7 @@ class _LogBuffer:
         self.poses = {"body_xpos": np.zeros((size, nbody, 3)),
                       "body_xquat": np.zeros((size, nbody, 4)),
                       "site_xpos": np.zeros((size, nsite, 3))}
+        self.layout = row_layout(table, n_j, n_c)  # the columns of self.data, per field
 
     def block(self) -> LogBlock:
         r = self.rows
@@ -729,7 +730,8 @@ class _LogBuffer:
             topics={"/arm/state": {k: v[:r] for k, v in self.arm.items()},
                     "/cylinder/state": {k: v[:r] for k, v in self.cyl.items()},
                     "/controller/state": {k: v[:r] for k, v in self.ctl.items()}},
-            poses={k: v[:r] for k, v in self.poses.items()})
+            poses={k: v[:r] for k, v in self.poses.items()}, rows=self.data[:r],
+            layout=self.layout)
 
     def trim_finite(self) -> None:
         """Keep only the leading rows whose every value is finite (diverged runs)."""

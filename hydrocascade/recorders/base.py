@@ -77,6 +77,30 @@ class RunInfo:
     fields: FieldTable = DEFAULT_TABLE
 
 
+def row_layout(table: FieldTable, n_joints: int, n_cylinders: int
+               ) -> tuple[tuple[str, str, int, int | None], ...]:
+    """``(topic, field, first column, width or None for a scalar)`` of every field of a log
+    row, in the order of ``table.topics``; the columns are those of
+    :meth:`~hydrocascade.logfields.FieldTable.layout` (the simulation's row buffer)."""
+    _n, start, _col, _tel = table.layout(n_joints, n_cylinders)
+    out = []
+    for topic, fields in table.topics.items():
+        for name in fields:
+            kind = table.field_kind(name)
+            width = None if kind == "scalar" else n_joints if kind == "joint" else n_cylinders
+            out.append((topic, name, start[name], width))
+    return tuple(out)
+
+
+def row_views(rows: np.ndarray, layout) -> dict[str, dict[str, np.ndarray]]:
+    """The topics of a block as views of its ``rows`` (:func:`row_layout`)."""
+    topics: dict[str, dict[str, np.ndarray]] = {}
+    for topic, name, c, width in layout:
+        topics.setdefault(topic, {})[name] = rows[:, c] if width is None else \
+            rows[:, c:c + width]
+    return topics
+
+
 @dataclass
 class LogBlock:
     """Rows [0, k) of the run's columnar log.
@@ -85,21 +109,34 @@ class LogBlock:
     ``topics``: topic -> field -> float64 array (k, n) or (k,) for scalars.
     ``poses``: "body_xpos" (k, nbody, 3), "body_xquat" (k, nbody, 4, wxyz),
     "site_xpos" (k, nsite, 3).
+
+    ``rows`` and ``layout`` (both or neither; the simulation's blocks have them): the
+    block's values as one C-contiguous float64 array (k, n_columns) and its
+    :func:`row_layout`; every array of ``topics`` is then the view of ``rows`` the layout
+    gives (``rows[:, c]`` for a scalar, ``rows[:, c:c + width]`` otherwise), so a recorder
+    may take the rows as one array instead of one array per field.
     """
 
     time_ns: np.ndarray
     topics: dict[str, dict[str, np.ndarray]]
     poses: dict[str, np.ndarray] = field(default_factory=dict)
+    rows: np.ndarray | None = None
+    layout: tuple[tuple[str, str, int, int | None], ...] | None = None
 
     def __len__(self) -> int:
         return int(self.time_ns.shape[0])
 
     def copy(self) -> LogBlock:
         """A deep copy (the simulation reuses its buffers after each block)."""
+        poses = {k: v.copy() for k, v in self.poses.items()}
+        if self.rows is not None and self.layout is not None:
+            rows = self.rows.copy()
+            return LogBlock(time_ns=self.time_ns.copy(), topics=row_views(rows, self.layout),
+                            poses=poses, rows=rows, layout=self.layout)
         return LogBlock(
             time_ns=self.time_ns.copy(),
             topics={t: {f: a.copy() for f, a in fs.items()} for t, fs in self.topics.items()},
-            poses={k: v.copy() for k, v in self.poses.items()})
+            poses=poses)
 
 
 class Recorder(Protocol):

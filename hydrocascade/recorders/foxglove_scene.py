@@ -42,7 +42,6 @@ from .geometry import (
     cylinders,
     frame_names,
     geoms,
-    quat_z_to,
     xyzw,
 )
 
@@ -100,6 +99,7 @@ class FoxgloveScene:
         self._f64 = np.zeros(1)
         self._u8 = self._f64.view(np.uint8)
         self._out: dict[str, np.ndarray] = {}  # one output buffer per message kind
+        self._geo: tuple | None = None  # the cylinders' geometry of the sampled rows
 
     # -- small builders ---------------------------------------------------------
     def _time(self, t_ns: int):
@@ -203,27 +203,54 @@ class FoxgloveScene:
         Returns ``(buf, ends)`` as :meth:`transforms`; the bytes are those of the SDK's
         ``SceneUpdate(entities=[SceneEntity(...), ...]).encode()``.
         """
-        m, nc = time_ns.shape[0], len(self.cylinders)
-        # cylinder_segments (geometry.py) for all cylinders at once, the same operations
-        p0 = site_xpos[:, self._base, :]
-        p1 = site_xpos[:, self._eye, :]
-        d = p1 - p0
-        length = np.linalg.norm(d, axis=2)
-        u = d / np.maximum(length, 1e-12)[..., None]
-        half = 0.5 * length
-        lb = np.where(self._limited, np.minimum(self._barrel, length), half)
-        lr = np.where(self._limited, np.minimum(self._rod, length), half)
-        # centres of barrel and rod, and one orientation (+z along u) for both
-        cb = p0 + 0.5 * lb[..., None] * u
-        cr = p1 - 0.5 * lr[..., None] * u
-        rot = quat_z_to(u.reshape(-1, 3)).reshape(m, nc, 4)
-        cap = m * (nc * _MAX_CYLINDER + int(self._cyl_off[-1]) + 16)
-        out = self._buffer("cylinders", cap)
-        ends = np.empty(m, dtype=np.int64)
-        _encode_cylinders(np.ascontiguousarray(time_ns, dtype=np.int64), p0, p1, cb, cr, rot,
-                          lb, lr, self._cyl_const, self._cyl_u8, self._cyl_off, out, ends,
-                          self._f64, self._u8)
-        return out, ends
+        m = time_ns.shape[0]
+        if not self.cylinders:  # an update without entities: empty messages
+            return self._buffer("samples", 1), np.zeros(m, dtype=np.int64)
+        buf, spans = self.samples(np.ascontiguousarray(time_ns, dtype=np.int64),
+                                  np.arange(m, dtype=np.int64), None, None,
+                                  np.ascontiguousarray(site_xpos, dtype=np.float64))
+        return buf, spans[:, 0, 1].copy()
+
+    def samples(self, time_ns: np.ndarray, idx: np.ndarray, xpos: np.ndarray | None,
+                xquat: np.ndarray | None,
+                site_xpos: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The per-sample messages at rows ``idx`` of a block (its ``time_ns`` and poses,
+        C-contiguous): for each row the FrameTransforms (when ``xpos`` and ``xquat`` are
+        given), then the cylinders' SceneUpdate (when ``site_xpos`` is given and the arm
+        has cylinders), back to back in one buffer (valid until the next call).
+
+        Returns ``(buf, spans)``: message kk of sampled row j is
+        ``buf[spans[j, kk, 0]:spans[j, kk, 1]]``, the same bytes as :meth:`transforms` and
+        :meth:`cylinder_updates` write.
+        """
+        m = idx.shape[0]
+        nc = len(self.cylinders)
+        do_tf = xpos is not None and xquat is not None
+        do_cyl = site_xpos is not None and nc > 0
+        kinds = int(do_tf) + int(do_cyl)
+        geo = self._geo
+        if geo is None or geo[0].shape[0] < m:
+            geo = self._geo = tuple(np.empty((max(m, 8), nc, w)) for w in (3, 3, 3, 3, 4)) + \
+                tuple(np.empty((max(m, 8), nc)) for _ in range(3))
+        p0, p1, cb, cr, q, lb, lr, nq = geo
+        if do_cyl:
+            # cylinder_segments and quat_z_to (geometry.py), compiled with the same
+            # operations; the quaternions' norm as quat_z_to takes it (numpy's einsum)
+            _cylinder_geometry(site_xpos, idx, self._base, self._eye, self._limited,
+                               self._barrel, self._rod, p0, p1, cb, cr, q, lb, lr)
+            qq = q[:m].reshape(m * nc, 4)
+            nq[:m] = np.sqrt(np.einsum("ij,ij->i", qq, qq)).reshape(m, nc)
+        cap = m * ((self.nbody * (_MAX_TRANSFORM + 2) + int(self._frame_off[-1]) + 16) *
+                   do_tf + (nc * _MAX_CYLINDER + int(self._cyl_off[-1]) + 16) * do_cyl)
+        out = self._buffer("samples", max(cap, 1))
+        spans = np.empty((m, kinds, 2), dtype=np.int64)
+        empty3 = self._f64.reshape(1, 1, 1)[:0]
+        _encode_samples(time_ns, idx, do_tf, do_cyl,
+                        xpos if do_tf else empty3, xquat if do_tf else empty3,
+                        self._frames_u8, self._frame_off, p0, p1, cb, cr, q, lb, lr, nq,
+                        self._cyl_const, self._cyl_u8, self._cyl_off, out, spans, self._f64,
+                        self._u8)
+        return out, spans
 
     def _buffer(self, kind: str, n: int) -> np.ndarray:
         """A reused output buffer of at least n bytes (valid until the next call)."""
@@ -367,66 +394,137 @@ def _pb_pose(out, pos, tag, px, py, pz, qx, qy, qz, qw, f64, u8):
 
 
 @jit
+def _transform_msg(out, pos, t, xpos, xquat, i, names, name_off, f64, u8):
+    """One FrameTransforms message (row i of xpos, xquat) at out[pos]; returns its end.
+    transforms (1) = FrameTransform {timestamp 1, parent 2, child 3, translation 4,
+    rotation 5} for bodies 1..; xquat is MuJoCo's wxyz."""
+    for b in range(1, xpos.shape[1]):
+        s = _pb_begin(out, pos, 0x0A)
+        p = _pb_time(out, s, 0x0A, t)
+        p = _pb_string(out, p, 0x12, names, name_off[0], name_off[1])
+        p = _pb_string(out, p, 0x1A, names, name_off[b], name_off[b + 1])
+        p = _pb_vec3(out, p, 0x22, xpos[i, b, 0], xpos[i, b, 1], xpos[i, b, 2], f64, u8)
+        p = _pb_vec4(out, p, 0x2A, xquat[i, b, 1], xquat[i, b, 2], xquat[i, b, 3],
+                     xquat[i, b, 0], f64, u8)
+        pos = _pb_end(out, s, p)
+    return pos
+
+
+@jit
 def _encode_transforms(time_ns, xpos, xquat, names, name_off, out, ends, f64, u8):
-    """FrameTransforms per row: transforms (1) = FrameTransform {timestamp 1, parent 2,
-    child 3, translation 4, rotation 5} for bodies 1..; xquat is MuJoCo's wxyz."""
+    """FrameTransforms per row (:func:`_transform_msg`); message i ends at ends[i]."""
     pos = 0
     for i in range(time_ns.shape[0]):
-        t = time_ns[i]
-        for b in range(1, xpos.shape[1]):
-            s = _pb_begin(out, pos, 0x0A)
-            p = _pb_time(out, s, 0x0A, t)
-            p = _pb_string(out, p, 0x12, names, name_off[0], name_off[1])
-            p = _pb_string(out, p, 0x1A, names, name_off[b], name_off[b + 1])
-            p = _pb_vec3(out, p, 0x22, xpos[i, b, 0], xpos[i, b, 1], xpos[i, b, 2], f64, u8)
-            p = _pb_vec4(out, p, 0x2A, xquat[i, b, 1], xquat[i, b, 2], xquat[i, b, 3],
-                         xquat[i, b, 0], f64, u8)
-            pos = _pb_end(out, s, p)
+        pos = _transform_msg(out, pos, time_ns[i], xpos, xquat, i, names, name_off, f64, u8)
         ends[i] = pos
 
 
 @jit
-def _encode_cylinders(time_ns, p0, p1, cb, cr, rot, lb, lr, const, names, name_off, out, ends,
-                      f64, u8):
-    """SceneUpdate per row: entities (2) = SceneEntity {timestamp 1, frame_id 2, id 3,
-    lifetime 4 (0: forever), spheres 9 (the two pivots), cylinders 10 (barrel, rod)} per
-    cylinder, in frame ``world`` (names[name_off[0]:name_off[1]]; cylinder c's id is name
-    c + 1). Row i, cylinder c: base pivot p0[i, c], rod eye p1[i, c], barrel and rod
-    centres cb, cr, their orientation rot (xyzw) and lengths lb, lr. const: barrel and rod
-    diameters, pivot diameter, then the barrel, rod and pivot colours (RGBA in [0, 1])."""
+def _cylinder_geometry(sites, idx, base, eye, limited, barrel, rod, p0, p1, cb, cr, q, lb, lr):
+    """:func:`~hydrocascade.recorders.geometry.cylinder_segments` and the unnormalised
+    :func:`~hydrocascade.recorders.geometry.quat_z_to` of every cylinder at rows ``idx`` of
+    ``sites`` (nrows, nsite, 3), with numpy's operations in numpy's order (the norm as
+    ``np.linalg.norm`` sums, NaN propagated as ``np.maximum`` and ``np.minimum`` do).
+    Out, per sampled row j and cylinder c: pivots p0, p1, barrel and rod centres cb, cr,
+    the quaternion q (x, y, z, w) before its normalisation, lengths lb, lr."""
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        for c in range(base.shape[0]):
+            for k in range(3):
+                p0[j, c, k] = sites[i, base[c], k]
+                p1[j, c, k] = sites[i, eye[c], k]
+            d0 = p1[j, c, 0] - p0[j, c, 0]
+            d1 = p1[j, c, 1] - p0[j, c, 1]
+            d2 = p1[j, c, 2] - p0[j, c, 2]
+            length = np.sqrt((d0 * d0 + d1 * d1) + d2 * d2)
+            den = 1e-12 if length < 1e-12 else length  # np.maximum(length, 1e-12)
+            u0, u1, u2 = d0 / den, d1 / den, d2 / den
+            if limited[c]:  # np.minimum(barrel, length), np.minimum(rod, length)
+                b_ = barrel[c] if barrel[c] <= length else length
+                r_ = rod[c] if rod[c] <= length else length
+            else:
+                b_ = r_ = 0.5 * length
+            lb[j, c] = b_
+            lr[j, c] = r_
+            hb, hr = 0.5 * b_, 0.5 * r_
+            cb[j, c, 0] = p0[j, c, 0] + hb * u0
+            cb[j, c, 1] = p0[j, c, 1] + hb * u1
+            cb[j, c, 2] = p0[j, c, 2] + hb * u2
+            cr[j, c, 0] = p1[j, c, 0] - hr * u0
+            cr[j, c, 1] = p1[j, c, 1] - hr * u1
+            cr[j, c, 2] = p1[j, c, 2] - hr * u2
+            w = 1.0 + u2
+            if w < 1e-9:  # u = -z: half turn about x
+                q[j, c, 0], q[j, c, 1], q[j, c, 2], q[j, c, 3] = 1.0, 0.0, 0.0, 0.0
+            else:
+                q[j, c, 0], q[j, c, 1], q[j, c, 2], q[j, c, 3] = -u1, u0, 0.0, w
+
+
+@jit
+def _cylinder_msg(out, pos, t, j, p0, p1, cb, cr, q, lb, lr, nq, const, names, name_off,
+                  f64, u8):
+    """One SceneUpdate message (sampled row j) at out[pos]; returns its end.
+    entities (2) = SceneEntity {timestamp 1, frame_id 2, id 3, lifetime 4 (0: forever),
+    spheres 9 (the two pivots), cylinders 10 (barrel, rod)} per cylinder, in frame
+    ``world`` (names[name_off[0]:name_off[1]]; cylinder c's id is name c + 1). Cylinder c:
+    base pivot p0[j, c], rod eye p1[j, c], barrel and rod centres cb, cr, their orientation
+    q / nq (xyzw) and lengths lb, lr. const: barrel and rod diameters, pivot diameter, then
+    the barrel, rod and pivot colours (RGBA in [0, 1])."""
     db, dr, dp = const[0], const[1], const[2]
+    for c in range(p0.shape[1]):
+        n = nq[j, c]
+        r0, r1, r2, r3 = q[j, c, 0] / n, q[j, c, 1] / n, q[j, c, 2] / n, q[j, c, 3] / n
+        s = _pb_begin(out, pos, 0x12)
+        p = _pb_time(out, s, 0x0A, t)
+        p = _pb_string(out, p, 0x12, names, name_off[0], name_off[1])
+        p = _pb_string(out, p, 0x1A, names, name_off[c + 1], name_off[c + 2])
+        s2 = _pb_begin(out, p, 0x22)  # lifetime: an empty Duration (0: forever)
+        p = _pb_end(out, s2, s2)
+        for k in range(2):  # spheres: base pivot, rod eye
+            a = p0 if k == 0 else p1
+            s2 = _pb_begin(out, p, 0x4A)
+            p2 = _pb_pose(out, s2, 0x0A, a[j, c, 0], a[j, c, 1], a[j, c, 2], 0.0, 0.0,
+                          0.0, 1.0, f64, u8)
+            p2 = _pb_vec3(out, p2, 0x12, dp, dp, dp, f64, u8)
+            p2 = _pb_vec4(out, p2, 0x1A, const[11], const[12], const[13], const[14],
+                          f64, u8)
+            p = _pb_end(out, s2, p2)
+        for k in range(2):  # cylinders: barrel, rod
+            a = cb if k == 0 else cr
+            d = db if k == 0 else dr
+            length = lb[j, c] if k == 0 else lr[j, c]
+            s2 = _pb_begin(out, p, 0x52)
+            p2 = _pb_pose(out, s2, 0x0A, a[j, c, 0], a[j, c, 1], a[j, c, 2], r0, r1, r2, r3,
+                          f64, u8)
+            p2 = _pb_vec3(out, p2, 0x12, d, d, length, f64, u8)
+            p2 = _pb_double(out, p2, 0x19, 1.0, f64, u8)  # bottom_scale
+            p2 = _pb_double(out, p2, 0x21, 1.0, f64, u8)  # top_scale
+            o = 3 + 4 * k
+            p2 = _pb_vec4(out, p2, 0x2A, const[o], const[o + 1], const[o + 2],
+                          const[o + 3], f64, u8)
+            p = _pb_end(out, s2, p2)
+        pos = _pb_end(out, s, p)
+    return pos
+
+
+@jit
+def _encode_samples(time_ns, idx, do_tf, do_cyl, xpos, xquat, names, name_off, p0, p1, cb,
+                    cr, q, lb, lr, nq, const, cyl_names, cyl_off, out, spans, f64, u8):
+    """The messages of each sampled row idx[j]: its FrameTransforms (``do_tf``), then its
+    cylinders' SceneUpdate (``do_cyl``; geometry from :func:`_cylinder_geometry`), message
+    kk of row j at out[spans[j, kk, 0]:spans[j, kk, 1]]."""
     pos = 0
-    for i in range(time_ns.shape[0]):
+    for j in range(idx.shape[0]):
+        i = idx[j]
         t = time_ns[i]
-        for c in range(p0.shape[1]):
-            s = _pb_begin(out, pos, 0x12)
-            p = _pb_time(out, s, 0x0A, t)
-            p = _pb_string(out, p, 0x12, names, name_off[0], name_off[1])
-            p = _pb_string(out, p, 0x1A, names, name_off[c + 1], name_off[c + 2])
-            s2 = _pb_begin(out, p, 0x22)  # lifetime: an empty Duration (0: forever)
-            p = _pb_end(out, s2, s2)
-            for k in range(2):  # spheres: base pivot, rod eye
-                a = p0 if k == 0 else p1
-                s2 = _pb_begin(out, p, 0x4A)
-                p2 = _pb_pose(out, s2, 0x0A, a[i, c, 0], a[i, c, 1], a[i, c, 2], 0.0, 0.0,
-                              0.0, 1.0, f64, u8)
-                p2 = _pb_vec3(out, p2, 0x12, dp, dp, dp, f64, u8)
-                p2 = _pb_vec4(out, p2, 0x1A, const[11], const[12], const[13], const[14],
-                              f64, u8)
-                p = _pb_end(out, s2, p2)
-            for k in range(2):  # cylinders: barrel, rod
-                a = cb if k == 0 else cr
-                d = db if k == 0 else dr
-                length = lb[i, c] if k == 0 else lr[i, c]
-                s2 = _pb_begin(out, p, 0x52)
-                p2 = _pb_pose(out, s2, 0x0A, a[i, c, 0], a[i, c, 1], a[i, c, 2], rot[i, c, 0],
-                              rot[i, c, 1], rot[i, c, 2], rot[i, c, 3], f64, u8)
-                p2 = _pb_vec3(out, p2, 0x12, d, d, length, f64, u8)
-                p2 = _pb_double(out, p2, 0x19, 1.0, f64, u8)  # bottom_scale
-                p2 = _pb_double(out, p2, 0x21, 1.0, f64, u8)  # top_scale
-                o = 3 + 4 * k
-                p2 = _pb_vec4(out, p2, 0x2A, const[o], const[o + 1], const[o + 2],
-                              const[o + 3], f64, u8)
-                p = _pb_end(out, s2, p2)
-            pos = _pb_end(out, s, p)
-        ends[i] = pos
+        kk = 0
+        if do_tf:
+            spans[j, kk, 0] = pos
+            pos = _transform_msg(out, pos, t, xpos, xquat, i, names, name_off, f64, u8)
+            spans[j, kk, 1] = pos
+            kk += 1
+        if do_cyl:
+            spans[j, kk, 0] = pos
+            pos = _cylinder_msg(out, pos, t, j, p0, p1, cb, cr, q, lb, lr, nq, const,
+                                cyl_names, cyl_off, f64, u8)
+            spans[j, kk, 1] = pos

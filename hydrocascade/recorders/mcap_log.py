@@ -92,7 +92,7 @@ from mcap.records import (
 from mcap.writer import MCAP0_MAGIC
 
 from .._jit import jit
-from .base import DEFAULT_TABLE, FieldTable, LogBlock, RunInfo
+from .base import DEFAULT_TABLE, FieldTable, LogBlock, RunInfo, row_layout
 from .foxglove_scene import (
     CYLINDERS_TOPIC,
     LINKS_TOPIC,
@@ -101,7 +101,7 @@ from .foxglove_scene import (
     FoxgloveScene,
     scene_schema,
 )
-from .geometry import GEOMETRY_RATE_HZ, sample_rows
+from .geometry import GEOMETRY_RATE_HZ
 
 __all__ = ["McapRecorder", "SCHEMA_NAMES", "topic_schema", "estimate_row_bytes",
            "CHUNK_SECONDS"]
@@ -174,11 +174,21 @@ def estimate_row_bytes(n_joints: int, n_cylinders: int,
 
 
 ZSTD_LEVEL = 1
+#: zstd level 1 with a 128 kB window and a 4 kB hash table (the defaults for a chunk's size
+#: are 256 kB and 16 kB): 10 % faster on the log's chunks, and 4 % smaller
+ZSTD_PARAMS = dict(window_log=17, hash_log=12, min_match=7)
 #: opcode + record length + channel id + sequence + log time + publish time
 _MSG_HEADER = 1 + 8 + 2 + 4 + 8 + 8
 _INDEX_HEADER = struct.Struct("<BQHI")  # MessageIndex: opcode, length, channel, bytes
 _I64 = np.zeros(0, dtype=np.int64)
-_NO_EXTRAS = (_I64, _I64, _I64, np.zeros(0, dtype=np.uint8), np.zeros((0, 2), dtype=np.int64))
+_U8 = np.zeros(0, dtype=np.uint8)
+_SPANS = np.zeros((0, 0, 2), dtype=np.int64)
+_NO_SCENE = (_U8, _I64, _I64, _I64, _U8, _SPANS)
+
+
+def _c64(a: np.ndarray) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (itself when it is one)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 @jit
@@ -199,30 +209,54 @@ def _put_header(out, pos, length, ch, seq, tns):
 
 
 @jit
-def _encode_rows(src, col_start, slot_col, slot_pre, pre, topic_slots, topic_suffix, chan,
-                 seq0, time_ns, out, rec_off, row_end, x_row, x_chan, x_seq, x_data, x_span,
-                 x_off):
-    """Message records of every row into ``out``: the state topics, then the extra records
-    of the row (the scene); returns the bytes used.
+def _put_record(out, pos, ch, seq, tns, data, a, b):
+    """A Message record with data[a:b] at out[pos]; returns where it ends."""
+    pos = _put_header(out, pos, 22 + b - a, ch, seq, tns)
+    for j in range(b - a):
+        out[pos + j] = data[a + j]
+    return pos + b - a
 
-    src: the orjson text of the value columns, ``[[v0,v1,...],[...],...]`` (column c after
-    the '[' at col_start[c]); slot_col[s], slot_pre[s] = (offset, length) in ``pre``: the
-    value column and the template text before slot s; topic t has slots
-    topic_slots[t]..topic_slots[t+1] and closes with topic_suffix[t] = (offset, length) in
-    ``pre``; chan[t] its channel id. Extra record e follows row x_row[e] (ascending), on
-    channel x_chan[e] with sequence x_seq[e] and data x_data[x_span[e, 0]:x_span[e, 1]].
-    Out: rec_off[i, t] where the record of row i, topic t starts; row_end[i] where row i's
-    records end; x_off[e] where extra record e starts.
+
+@jit
+def _encode_rows(src, ncol, slot_col, slot_pre, pre, topic_slots, topic_suffix, chan, seq0,
+                 time_ns, out, rec_off, row_end, lk_data, lk_chan, lk_seq, lk_off, sc_rows,
+                 sc_chan, sc_seq, sc_data, sc_span, sc_off):
+    """Message records of every row into ``out``: the state topics, then the scene records
+    of the row; returns the bytes used.
+
+    src: the orjson text of the block's rows, ``[[v0,v1,...],[...],...]``, ``ncol`` values
+    per row; slot_col[s], slot_pre[s] = (offset, length) in ``pre``: the row column and
+    the template text before slot s; topic t has slots topic_slots[t]..topic_slots[t+1]
+    and closes with topic_suffix[t] = (offset, length) in ``pre``; chan[t] its channel id.
+    Scene: lk_data (empty: none) is one message on channel lk_chan, sequence lk_seq, after
+    the first row's state records (its offset into lk_off[0]); sampled row sc_rows[j]
+    (ascending) is followed by one record per kind kk: channel sc_chan[kk], sequence
+    sc_seq[kk] + j, data sc_data[sc_span[j, kk, 0]:sc_span[j, kk, 1]], its offset into
+    sc_off[j, kk]. Out: rec_off[i, t] where the record of row i, topic t starts; row_end[i]
+    where row i's records end.
     """
-    ncol = col_start.shape[0]
-    cur = np.empty(ncol, dtype=np.int64)
-    for c in range(ncol):
-        cur[c] = col_start[c] + 1  # after '['
+    # slots in row order (the simulation's layout): each value is copied as it is found;
+    # else the row's values are located first
+    ordered = slot_col.shape[0] == ncol
+    for s in range(slot_col.shape[0]):
+        ordered = ordered and slot_col[s] == s
+    v0 = np.empty(ncol, dtype=np.int64)  # where each value of the row starts, ends
+    v1 = np.empty(ncol, dtype=np.int64)
     pos = 0
     ntop = chan.shape[0]
-    xi = 0
-    nx = x_row.shape[0]
+    nk = sc_chan.shape[0]
+    j = 0  # src[j]: the character before the row's '[' (the outer '[' or a ',')
+    xj = 0
+    nsc = sc_rows.shape[0]
     for i in range(time_ns.shape[0]):
+        j += 2
+        if not ordered:
+            for c in range(ncol):
+                v0[c] = j
+                while src[j] != 44 and src[j] != 93:  # ',' ']'
+                    j += 1
+                v1[c] = j
+                j += 1
         tns = time_ns[i]
         seq = seq0 + i
         for t in range(ntop):
@@ -234,28 +268,53 @@ def _encode_rows(src, col_start, slot_col, slot_pre, pre, topic_slots, topic_suf
                 for b in range(slot_pre[s, 1]):
                     out[pos + b] = pre[o + b]
                 pos += slot_pre[s, 1]
-                c = slot_col[s]
-                j = cur[c]
-                while src[j] != 44 and src[j] != 93:  # ',' ']'
-                    out[pos] = src[j]
-                    pos += 1
+                if ordered:
+                    ch = src[j]
+                    while ch != 44 and ch != 93:  # ',' ']'
+                        out[pos] = ch
+                        pos += 1
+                        j += 1
+                        ch = src[j]
                     j += 1
-                cur[c] = j + 1
+                else:
+                    c = slot_col[s]
+                    for b in range(v1[c] - v0[c]):
+                        out[pos + b] = src[v0[c] + b]
+                    pos += v1[c] - v0[c]
             o = topic_suffix[t, 0]
             for b in range(topic_suffix[t, 1]):
                 out[pos + b] = pre[o + b]
             pos += topic_suffix[t, 1]
             _put_header(out, start, pos - start - 9, chan[t], seq, tns)
-        while xi < nx and x_row[xi] == i:
-            x_off[xi] = pos
-            a, b = x_span[xi, 0], x_span[xi, 1]
-            pos = _put_header(out, pos, 22 + b - a, x_chan[xi], x_seq[xi], tns)
-            for j in range(b - a):
-                out[pos + j] = x_data[a + j]
-            pos += b - a
-            xi += 1
+        if i == 0 and lk_data.shape[0] > 0:
+            lk_off[0] = pos
+            pos = _put_record(out, pos, lk_chan, lk_seq, tns, lk_data, 0, lk_data.shape[0])
+        if xj < nsc and sc_rows[xj] == i:
+            for kk in range(nk):
+                sc_off[xj, kk] = pos
+                pos = _put_record(out, pos, sc_chan[kk], sc_seq[kk] + xj, tns, sc_data,
+                                  sc_span[xj, kk, 0], sc_span[xj, kk, 1])
+            xj += 1
         row_end[i] = pos
     return pos
+
+
+@jit
+def _sample_rows(time_ns, period, have_last, last_bucket, idx):
+    """:func:`hydrocascade.recorders.geometry.sample_rows` compiled (period > 0, in ns;
+    ``have_last`` False: no earlier bucket): the rows into ``idx``; returns (their count,
+    the new last bucket)."""
+    n = 0
+    prev = 0
+    new_last = last_bucket
+    for i in range(time_ns.shape[0]):
+        bucket = time_ns[i] // period
+        if (i == 0 or bucket != prev) and (not have_last or bucket > last_bucket):
+            idx[n] = i
+            n += 1
+            new_last = bucket
+        prev = bucket
+    return n, new_last
 
 
 @jit
@@ -284,11 +343,15 @@ def _chunk_breaks(time_ns, row_end, t0, have, used, span, limit, breaks):
 
 
 class _Plan:
-    """What :func:`_encode_rows` needs for a run's topics and sizes."""
+    """What :func:`_encode_rows` needs for a run's topics and sizes: the message templates
+    and, for each value slot, its column in the run's log rows
+    (:func:`~hydrocascade.recorders.base.row_layout`)."""
 
     def __init__(self, channels: dict[str, int], n_joints: int, n_cylinders: int,
                  table: FieldTable = DEFAULT_TABLE):
-        self.columns: list[tuple[str, str, int | None]] = []  # (topic, field, element)
+        self.layout = row_layout(table, n_joints, n_cylinders)
+        self.ncol = table.layout(n_joints, n_cylinders)[0]
+        first = {(topic, name): c for topic, name, c, _w in self.layout}
         pre = bytearray()
         slot_col, slot_pre, topic_slots, suffix = [], [], [0], []
         for topic, fields in table.topics.items():
@@ -297,7 +360,7 @@ class _Plan:
                 kind = table.field_kind(name)
                 text += (b"," if f_i else b"") + orjson.dumps(name) + b":"
                 if kind == "scalar":
-                    els: list[int | None] = [None]
+                    els = [0]
                 else:
                     els = list(range(n_joints if kind == "joint" else n_cylinders))
                     text += b"["
@@ -307,8 +370,7 @@ class _Plan:
                     slot_pre.append((len(pre), len(text)))
                     pre += text
                     text = b""
-                    slot_col.append(len(self.columns))
-                    self.columns.append((topic, name, el))
+                    slot_col.append(first[topic, name] + el)
                 if kind != "scalar":
                     text += b"]"
             text += b"}"
@@ -322,12 +384,6 @@ class _Plan:
         self.topic_suffix = np.array(suffix, dtype=np.int64).reshape(-1, 2)
         self.chan = np.array([channels[t] for t in table.topics], dtype=np.int64)
         self.template_bytes = len(pre) + _MSG_HEADER * len(table.topics)
-        # (topic, field, first column, end column) of every field
-        first: dict[tuple[str, str], int] = {}
-        for c, (topic, name, _el) in enumerate(self.columns):
-            first.setdefault((topic, name), c)
-        ends = [*list(first.values())[1:], len(self.columns)]
-        self.fields = [(t, f, a, b) for ((t, f), a), b in zip(first.items(), ends, strict=True)]
 
 
 class McapRecorder:
@@ -359,7 +415,7 @@ class McapRecorder:
         self._scene_bucket: int | None = None
         self._links_written = False
         # the chunk in progress: (log time, offset) of each scene message, per channel
-        self._pend_scene: dict[int, list[tuple[int, int]]] = {}
+        self._pend_scene: dict[int, list[np.ndarray]] = {}  # (n, 2) arrays
         self._stream: BinaryIO | None = None
         self._pos = 0  # bytes written to the file
         self._plan: _Plan | None = None
@@ -371,8 +427,11 @@ class McapRecorder:
         self._last_time_ns: int | None = None
         self._chunk_span_ns = round(CHUNK_SECONDS * 1e9)
         self._row_ns = 1  # the log period (ns), from the run's log rate
-        self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+        self._zstd = zstandard.ZstdCompressor(
+            compression_params=zstandard.ZstdCompressionParameters.from_level(
+                ZSTD_LEVEL, **ZSTD_PARAMS))
         self._out = np.empty(0, dtype=np.uint8)  # the encoded records of the last block
+        self._idx = np.empty(0, dtype=np.int64)  # the scene's sampled rows of a block
         # the chunk in progress: record bytes, and per row its time and record offsets
         self._pend: list[bytes] = []
         self._pend_bytes = 0
@@ -489,70 +548,62 @@ class McapRecorder:
             channel_id += 1
 
     def _scene_records(self, block: LogBlock, time_ns: np.ndarray):
-        """The scene's messages of a block: (rows, channels, sequences, data, spans), the
-        records sorted by the row they follow (the links first, then the transforms and
-        the cylinders of each sampled row)."""
+        """The scene's messages of a block, as :func:`_encode_rows` takes them: the links
+        (once, with the first row; else empty) and, at the sampled rows, the transforms
+        and the cylinders (rows, channels, first sequences, data, spans)."""
         scene = self._scene
-        idx, self._scene_bucket = sample_rows(time_ns, self.scene_rate_hz, self._scene_bucket)
-        poses = block.poses or {}
-        kinds = []  # (channel id, rows, buffer, message ends)
-        if not self._links_written:  # once, before everything else of the first row
+        k = time_ns.shape[0]
+        if self._idx.shape[0] < k:
+            self._idx = np.empty(k, dtype=np.int64)
+        if self.scene_rate_hz:
+            period = max(1, round(1e9 / self.scene_rate_hz))
+            have = self._scene_bucket is not None
+            m, last = _sample_rows(time_ns, period, have,
+                                   self._scene_bucket if have else 0, self._idx)
+            if m:
+                self._scene_bucket = int(last)
+            idx = self._idx[:m]
+        else:
+            idx = np.arange(k, dtype=np.int64)
+        links = _U8
+        if not self._links_written:  # once, after the state messages of the first row
             links = np.frombuffer(scene.links(int(time_ns[0])), dtype=np.uint8)
-            kinds.append((self._scene_cids[LINKS_TOPIC], np.zeros(1, dtype=np.int64), links,
-                          np.array([links.shape[0]], dtype=np.int64)))
             self._links_written = True
-        if idx.size:
-            xpos, xquat = poses.get("body_xpos"), poses.get("body_xquat")
-            if xpos is not None and xquat is not None:
-                kinds.append((self._scene_cids[TRANSFORMS_TOPIC], idx,
-                              *scene.transforms(time_ns[idx], xpos[idx], xquat[idx])))
-            sites = poses.get("site_xpos")
-            if sites is not None and scene.cylinders:
-                kinds.append((self._scene_cids[CYLINDERS_TOPIC], idx,
-                              *scene.cylinder_updates(time_ns[idx], sites[idx])))
-        if not kinds:
-            return None
-        # each kind's messages in its own buffer; the records of a sampled row go kind
-        # after kind (the links, once, first of all)
-        counts = self._stats.channel_message_counts
-        chans, seqs, datas, spans, rows = [], [], [], [], []
-        base = 0
-        for cid, r, buf, ends in kinds:
-            n = r.shape[0]
-            sp = np.empty((n, 2), dtype=np.int64)
-            sp[0, 0] = 0
-            sp[1:, 0] = ends[:-1]
-            sp[:, 1] = ends
-            sp += base
-            base += int(ends[-1])
-            datas.append(buf[:int(ends[-1])])
-            spans.append(sp)
-            seqs.append(self._scene_seq[cid] + np.arange(n, dtype=np.int64))
-            self._scene_seq[cid] += n
-            counts[cid] += n
-            chans.append(cid)
-            rows.append(r)
-        self._stats.message_count += sum(r.shape[0] for r in rows)
-        per_row = [i for i, r in enumerate(rows) if r is idx]  # the kinds at every sampled row
-        x_row = np.repeat(idx, len(per_row))
-        x_chan = np.tile(np.array([chans[i] for i in per_row], dtype=np.int64), idx.size)
-        x_seq = np.stack([seqs[i] for i in per_row], axis=1).reshape(-1) if per_row else \
-            np.zeros(0, dtype=np.int64)
-        x_span = np.stack([spans[i] for i in per_row], axis=1).reshape(-1, 2) if per_row else \
-            np.zeros((0, 2), dtype=np.int64)
-        if per_row and len(per_row) < len(rows):  # the links, at row 0, before the rest
-            x_row = np.concatenate([rows[0], x_row])
-            x_chan = np.concatenate([[chans[0]], x_chan])
-            x_seq = np.concatenate([seqs[0], x_seq])
-            x_span = np.concatenate([spans[0], x_span])
-        elif not per_row:  # the links alone
-            x_row, x_chan, x_seq, x_span = rows[0], np.array(chans[:1], dtype=np.int64), \
-                seqs[0], spans[0]
-        return x_row, x_chan, x_seq, np.concatenate(datas), x_span
+            self._count(self._scene_cids[LINKS_TOPIC], 1)
+        poses = block.poses or {}
+        xpos, xquat = poses.get("body_xpos"), poses.get("body_xquat")
+        sites = poses.get("site_xpos")
+        do_tf = xpos is not None and xquat is not None
+        do_cyl = sites is not None and bool(scene.cylinders)
+        kinds = [cid for cid, on in ((self._scene_cids[TRANSFORMS_TOPIC], do_tf),
+                                     (self._scene_cids[CYLINDERS_TOPIC], do_cyl)) if on]
+        if not idx.size or not kinds:
+            return links, idx[:0], _I64, _I64, _U8, _SPANS
+        data, spans = scene.samples(
+            time_ns, idx, _c64(xpos) if do_tf else None, _c64(xquat) if do_tf else None,
+            _c64(sites) if do_cyl else None)
+        seq = np.array([self._scene_seq[cid] for cid in kinds], dtype=np.int64)
+        for cid in kinds:
+            self._count(cid, idx.shape[0])
+        return links, idx, np.array(kinds, dtype=np.int64), seq, data, spans
 
-    def _columns(self, block: LogBlock, k: int) -> np.ndarray:
-        """The block's value columns, in the plan's order, as one (columns, k) array
-        (validating the block)."""
+    def _count(self, cid: int, n: int) -> None:
+        """n more messages on scene channel cid."""
+        self._scene_seq[cid] += n
+        self._stats.channel_message_counts[cid] += n
+        self._stats.message_count += n
+
+    def _rows_of(self, block: LogBlock, k: int) -> np.ndarray:
+        """The block's values as one C-contiguous (k, columns) array in the plan's row
+        layout: the block's own rows when it has them in that layout, else assembled from
+        its fields (validating the block)."""
+        plan = self._plan
+        rows = block.rows
+        if rows is not None and (block.layout is plan.layout or block.layout == plan.layout):
+            if rows.shape != (k, plan.ncol):
+                raise ValueError(f"LogBlock rows: shape {rows.shape}, expected "
+                                 f"({k}, {plan.ncol})")
+            return _c64(rows)
         topics = block.topics
         for topic, fields in self._fields.items():
             data = topics.get(topic)
@@ -564,14 +615,13 @@ class McapRecorder:
                 if data[name].shape[0] != k:
                     raise ValueError(f"{topic} {name}: {data[name].shape[0]} rows, "
                                      f"time_ns has {k}")
-        cols = np.empty((len(self._plan.columns), k))
-        for topic, name, a, b in self._plan.fields:
-            arr = topics[topic][name]
-            if arr.ndim == 1:
-                cols[a] = arr
+        rows = np.empty((k, plan.ncol))
+        for topic, name, c, width in plan.layout:
+            if width is None:
+                rows[:, c] = topics[topic][name]
             else:
-                cols[a:b] = arr.T
-        return cols
+                rows[:, c:c + width] = topics[topic][name]
+        return rows
 
     def write(self, block: LogBlock) -> None:
         if self._stream is None or self._plan is None:
@@ -584,27 +634,31 @@ class McapRecorder:
             raise ValueError(f"block starts at {int(time_ns[0])} ns, not after the last logged "
                              f"sample at {self._last_time_ns} ns")
         plan = self._plan
-        # every value column in one orjson call: "[[c0 values],[c1 values],...]"; the
-        # values of column c follow its '[' (numbers and null contain none)
-        src = np.frombuffer(orjson.dumps(self._columns(block, k), option=_ORJSON_OPTS),
+        # every value of the block in one orjson call: "[[row 0],[row 1],...]"; the values
+        # of a row follow its '[' (numbers and null contain no ',' or ']')
+        src = np.frombuffer(orjson.dumps(self._rows_of(block, k), option=_ORJSON_OPTS),
                             dtype=np.uint8)
-        starts = np.flatnonzero(src == 91)[1:]
-        scene = self._scene_records(block, time_ns) if self._scene is not None else None
-        if scene is None:
-            scene = _NO_EXTRAS
-        x_row, x_chan, x_seq, x_data, x_span = scene
-        need = src.shape[0] + k * plan.template_bytes + x_data.shape[0] + \
-            _MSG_HEADER * x_row.shape[0]
+        if self._scene is not None:
+            links, sc_rows, sc_chan, sc_seq, sc_data, sc_span = self._scene_records(block,
+                                                                                    time_ns)
+        else:
+            links, sc_rows, sc_chan, sc_seq, sc_data, sc_span = _NO_SCENE
+        n_sc = sc_rows.shape[0] * sc_chan.shape[0]
+        need = src.shape[0] + k * plan.template_bytes + links.shape[0] + \
+            int(sc_span[-1, -1, 1] if n_sc else 0) + _MSG_HEADER * (n_sc + 1)
         if self._out.shape[0] < need:  # one buffer for all blocks (no fresh pages per block)
             self._out = np.empty(max(need, 2 * self._out.shape[0]), dtype=np.uint8)
         out = self._out
         ntop = len(self._fields)
         rec_off = np.empty((k, ntop), dtype=np.int64)
         row_end = np.empty(k, dtype=np.int64)
-        x_off = np.empty(x_row.shape[0], dtype=np.int64)
-        _encode_rows(src, starts, plan.slot_col, plan.slot_pre, plan.pre, plan.topic_slots,
+        lk_off = np.zeros(1, dtype=np.int64)
+        sc_off = np.empty((sc_rows.shape[0], sc_chan.shape[0]), dtype=np.int64)
+        lk_chan = self._scene_cids.get(LINKS_TOPIC, 0)
+        _encode_rows(src, plan.ncol, plan.slot_col, plan.slot_pre, plan.pre, plan.topic_slots,
                      plan.topic_suffix, plan.chan, self._rows, time_ns, out, rec_off, row_end,
-                     x_row, x_chan, x_seq, x_data, x_span, x_off)
+                     links, lk_chan, 0, lk_off, sc_rows, sc_chan, sc_seq, sc_data, sc_span,
+                     sc_off)
         breaks = np.empty(k, dtype=np.int64)
         nb = _chunk_breaks(time_ns, row_end, self._pend_t0, self._pend_rows, self._pend_bytes,
                            self._chunk_span_ns, int(self.chunk_size), breaks)
@@ -615,13 +669,20 @@ class McapRecorder:
                 hi = int(row_end[b - 1])
                 if self._pend_rows == 0:
                     self._pend_t0 = int(time_ns[a])
+                shift = self._pend_bytes - lo
                 self._pend.append(out[lo:hi])  # a view: copied if still pending at the end
                 self._pend_times.append(time_ns[a:b])
-                self._pend_offsets.append(rec_off[a:b] - lo + self._pend_bytes)
-                e0, e1 = np.searchsorted(x_row, (a, b))
-                for e in range(int(e0), int(e1)):
-                    self._pend_scene.setdefault(int(x_chan[e]), []).append(
-                        (int(time_ns[x_row[e]]), int(x_off[e]) - lo + self._pend_bytes))
+                self._pend_offsets.append(rec_off[a:b] + shift)
+                if a == 0 and links.shape[0]:
+                    self._pend_scene.setdefault(lk_chan, []).append(
+                        np.array([[time_ns[0], lk_off[0] + shift]], dtype=np.int64))
+                if n_sc:
+                    j0, j1 = np.searchsorted(sc_rows, (a, b))
+                    if j1 > j0:
+                        t = time_ns[sc_rows[j0:j1]]
+                        for kk, cid in enumerate(sc_chan.tolist()):
+                            self._pend_scene.setdefault(cid, []).append(
+                                np.stack([t, sc_off[j0:j1, kk] + shift], axis=1))
                 self._pend_bytes += hi - lo
                 self._pend_rows += b - a
             if b < k:
@@ -640,7 +701,8 @@ class McapRecorder:
         step = int(time_ns[-1] - time_ns[-2]) if k > 1 else self._row_ns
         if self._pend_rows and int(time_ns[-1]) + step - self._pend_t0 >= self._chunk_span_ns:
             self._finish_chunk()
-        self._pend = [bytes(p) if isinstance(p, np.ndarray) else p for p in self._pend]
+        if self._pend:
+            self._pend = [bytes(p) if isinstance(p, np.ndarray) else p for p in self._pend]
         # hand the completed chunks to the OS (not the chunk in progress)
         self._stream.flush()
 
@@ -679,7 +741,9 @@ class McapRecorder:
                                           len(payload)), payload)
             pos += _INDEX_HEADER.size + len(payload)
         for cid in sorted(self._pend_scene):
-            payload = np.array(self._pend_scene[cid], dtype="<u8").tobytes()
+            parts = self._pend_scene[cid]
+            payload = (parts[0] if len(parts) == 1 else np.concatenate(parts)).astype(
+                "<u8").tobytes()
             index_offsets[cid] = pos
             pieces += (_INDEX_HEADER.pack(Opcode.MESSAGE_INDEX, 6 + len(payload), cid,
                                           len(payload)), payload)
