@@ -72,18 +72,15 @@ class RecorderProcessError(RuntimeError):
     """The log-writing process reported an error (its message) or ended unexpectedly."""
 
 
-def _layout(info: RunInfo) -> list[tuple[str, str, int | None]]:
-    """(topic, field, width or None for scalars) of every field of the run's table
-    (``info.fields``: the fixed fields and its controller's telemetry), in the order sent."""
+def _layout(info: RunInfo) -> tuple[int, tuple]:
+    """The columns of a block's rows as sent: (their number, the run's
+    :func:`~hydrocascade.recorders.base.row_layout`: topic, field, first column, width or
+    None for a scalar, of every field of ``info.fields``, its controller's telemetry
+    included)."""
+    from .base import row_layout
+
     nj, nc = len(info.joint_names), len(info.cylinder_names)
-    table = info.fields
-    out = []
-    for topic, fields in table.topics.items():
-        for name in fields:
-            kind = table.field_kind(name)
-            out.append((topic, name, None if kind == "scalar" else nj if kind == "joint"
-                        else nc))
-    return out
+    return info.fields.layout(nj, nc)[0], row_layout(info.fields, nj, nc)
 
 
 # ------------------------------------------------------------------ the parent's side
@@ -298,7 +295,7 @@ class ProcessRecorder:
         self.path = Path(path)
         self.options = options
         self._child: _Child | None = None
-        self._layout: list[tuple[str, str, int | None]] = []
+        self._layout: tuple[int, tuple] = (0, ())
         self._closed = False
         self._rows = 0
 
@@ -336,18 +333,8 @@ class ProcessRecorder:
             raise err
         import numpy as np
 
-        parts = [b"", _bytes(np.ascontiguousarray(block.time_ns, dtype=np.int64))]
-        for topic, name, width in self._layout:
-            data = block.topics.get(topic)
-            if data is None:
-                raise KeyError(f"LogBlock has no topic {topic!r}")
-            if name not in data:
-                raise KeyError(f"LogBlock topic {topic!r} has no field {name!r}")
-            arr = np.ascontiguousarray(data[name], dtype=np.float64)
-            if arr.shape[0] != k or arr.size != k * (width or 1):
-                raise ValueError(f"{topic} {name}: shape {arr.shape}, expected "
-                                 f"({k}{'' if width is None else f', {width}'})")
-            parts.append(_bytes(arr))
+        parts = [b"", _bytes(np.ascontiguousarray(block.time_ns, dtype=np.int64)),
+                 _bytes(self._rows_of(block, k))]
         poses = block.poses or {}
         nbody = nsite = -1
         if all(p in poses for p in _POSES):
@@ -362,6 +349,35 @@ class ProcessRecorder:
         parts[0] = _BLOCK_HEAD.pack(k, nbody, nsite)
         child.send(_BLOCK, parts)
         self._rows += k
+
+    def _rows_of(self, block: LogBlock, k: int) -> np.ndarray:
+        """The block's values as one C-contiguous (k, columns) array in the run's row layout:
+        the block's own rows when it has them in that layout, else assembled from its
+        fields (validating the block)."""
+        import numpy as np
+
+        ncol, layout = self._layout
+        rows = block.rows
+        if rows is not None and (block.layout is layout or block.layout == layout):
+            if rows.shape != (k, ncol):
+                raise ValueError(f"LogBlock rows: shape {rows.shape}, expected ({k}, {ncol})")
+            return np.ascontiguousarray(rows, dtype=np.float64)
+        rows = np.empty((k, ncol))
+        for topic, name, c, width in layout:
+            data = block.topics.get(topic)
+            if data is None:
+                raise KeyError(f"LogBlock has no topic {topic!r}")
+            if name not in data:
+                raise KeyError(f"LogBlock topic {topic!r} has no field {name!r}")
+            arr = np.asarray(data[name], dtype=np.float64)
+            if arr.shape[0] != k or arr.size != k * (width or 1):
+                raise ValueError(f"{topic} {name}: shape {arr.shape}, expected "
+                                 f"({k}{'' if width is None else f', {width}'})")
+            if width is None:
+                rows[:, c] = arr
+            else:
+                rows[:, c:c + width] = arr.reshape(k, width)
+        return rows
 
     def close(self, status: str, reason: str | None = None) -> None:
         """Closes the log with the run's status and waits for the child to finish the file.
@@ -510,18 +526,15 @@ def _child_main() -> None:
 def _decode_block(body: bytes, layout) -> LogBlock:
     import numpy as np
 
-    from .base import LogBlock
+    from .base import LogBlock, row_views
 
+    ncol, row_layout = layout
     k, nbody, nsite = _BLOCK_HEAD.unpack_from(body, 0)
     pos = _BLOCK_HEAD.size
     time_ns = np.frombuffer(body, dtype=np.int64, count=k, offset=pos)
     pos += 8 * k
-    topics: dict[str, dict[str, np.ndarray]] = {t: {} for t, _n, _w in layout}
-    for topic, name, width in layout:
-        n = k * (width or 1)
-        arr = np.frombuffer(body, dtype=np.float64, count=n, offset=pos)
-        topics[topic][name] = arr if width is None else arr.reshape(k, width)
-        pos += 8 * n
+    rows = np.frombuffer(body, dtype=np.float64, count=k * ncol, offset=pos).reshape(k, ncol)
+    pos += 8 * k * ncol
     poses = {}
     if nbody >= 0:
         for key, shape in (("body_xpos", (k, nbody, 3)), ("body_xquat", (k, nbody, 4)),
@@ -530,4 +543,5 @@ def _decode_block(body: bytes, layout) -> LogBlock:
             poses[key] = np.frombuffer(body, dtype=np.float64, count=n,
                                        offset=pos).reshape(shape)
             pos += 8 * n
-    return LogBlock(time_ns=time_ns, topics=topics, poses=poses)
+    return LogBlock(time_ns=time_ns, topics=row_views(rows, row_layout), poses=poses,
+                    rows=rows, layout=row_layout)

@@ -38,7 +38,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .base import LogBlock, RunInfo
+from .base import LogBlock, RunInfo, row_layout
 from .geometry import (
     BARREL_RADIUS,
     BARREL_RGBA,
@@ -246,11 +246,14 @@ class RerunRecorder:
         self.geometry_rate_hz = geometry_rate_hz
         self.batch_seconds = batch_seconds
         self._pend_t: list[np.ndarray] = []
-        self._pend_fields: list[list[np.ndarray]] = []  # per block: one array per field
+        # per block: its rows (one array) or one array per field
+        self._pend_fields: list[np.ndarray | list[np.ndarray]] = []
         self._pend_poses: list[dict[str, np.ndarray]] = []
         self._pend_rows = 0
         self._field_keys: list[tuple[str, str]] = []  # (topic, field)
         self._series_cols: list[tuple[str, int, int | None]] = []  # (path, field index, column)
+        self._series_rowcol: list[int] = []  # each series' column in the rows of a block
+        self._layout: tuple = ()  # the run's row_layout
         self._rec: rr.RecordingStream | None = None
         self._closed = False
         self._info: RunInfo | None = None
@@ -286,6 +289,7 @@ class RerunRecorder:
         rec.log("/run/status", rr.TextLog(f"run started: {info.scenario}", level="INFO"))
 
         # series entities and their static styles
+        self._layout = row_layout(info.fields, len(info.joint_names), len(info.cylinder_names))
         styles = _series_styles(info)
         for topic, fields in info.fields.topics.items():
             for field in fields:
@@ -296,6 +300,7 @@ class RerunRecorder:
                     self._series.append((path, topic, field, None if els is None else j))
                     self._series_cols.append((path, len(self._field_keys) - 1,
                                               None if els is None else j))
+                    self._series_rowcol.append(self._layout[len(self._field_keys) - 1][2] + j)
                     name, colour, width = styles[path]
                     rec.log(path, rr.SeriesLines(names=[name], colors=[colour], widths=[width]),
                             static=True)
@@ -354,9 +359,14 @@ class RerunRecorder:
             return
         time_ns = np.array(block.time_ns, dtype=np.int64)  # copies: blocks may be reused
         self._pend_t.append(time_ns)
-        # one copy per field; the series (one per element) are cut out when sent
-        self._pend_fields.append([np.array(block.topics[topic][field], dtype=np.float64)
-                                  for topic, field in self._field_keys])
+        # the block's rows as one copy when it has them in the run's layout, else one copy
+        # per field; the series (one per element) are cut out when sent
+        if block.rows is not None and (block.layout is self._layout or
+                                       block.layout == self._layout):
+            self._pend_fields.append(np.array(block.rows, dtype=np.float64))
+        else:
+            self._pend_fields.append([np.array(block.topics[topic][field], dtype=np.float64)
+                                      for topic, field in self._field_keys])
         self._pend_poses.append({k_: np.array(v) for k_, v in block.poses.items()}
                                 if block.poses else {})
         self._rows += k
@@ -364,6 +374,11 @@ class RerunRecorder:
         self._pend_rows += k
         if self._pend_rows >= self._batch_rows(time_ns):
             self._send_pending()
+
+    def _field_of(self, rows: np.ndarray, i: int) -> np.ndarray:
+        """Field i of ``self._field_keys`` from a block's rows."""
+        _topic, _name, c, width = self._layout[i]
+        return rows[:, c] if width is None else rows[:, c:c + width]
 
     def _batch_rows(self, time_ns: np.ndarray) -> int:
         if not self.batch_seconds or len(time_ns) < 2:
@@ -377,10 +392,17 @@ class RerunRecorder:
             return
         time_ns = np.concatenate(self._pend_t)
         times = [rr.TimeColumn(TIMELINE, duration=time_ns.astype("timedelta64[ns]"))]
-        fields = [np.concatenate([blk[i] for blk in self._pend_fields])
-                  for i in range(len(self._field_keys))]
-        for path, f_i, j in self._series_cols:
-            col = fields[f_i] if j is None else np.ascontiguousarray(fields[f_i][:, j])
+        pend = self._pend_fields
+        if all(isinstance(blk, np.ndarray) for blk in pend):  # rows
+            rows = pend[0] if len(pend) == 1 else np.concatenate(pend)
+            cols = [np.ascontiguousarray(rows[:, c]) for c in self._series_rowcol]
+        else:
+            fields = [np.concatenate([blk[i] if isinstance(blk, list) else
+                                      self._field_of(blk, i) for blk in pend])
+                      for i in range(len(self._field_keys))]
+            cols = [fields[f_i] if j is None else np.ascontiguousarray(fields[f_i][:, j])
+                    for _path, f_i, j in self._series_cols]
+        for (path, _f_i, _j), col in zip(self._series_cols, cols, strict=True):
             rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(scalars=col))
         poses = self._pend_poses
         self._pend_t, self._pend_fields, self._pend_poses = [], [], []
