@@ -118,3 +118,25 @@ def concat(blocks: list[LogBlock]) -> tuple[np.ndarray, dict[str, dict[str, np.n
     topics = {tp: {f: np.concatenate([b.topics[tp][f] for b in blocks]) for f in fs}
               for tp, fs in blocks[0].topics.items()}
     return time_ns, topics
+
+
+def with_rows(info: RunInfo, blocks: list[LogBlock]) -> list[LogBlock]:
+    """The same blocks as the simulation hands them over: each with its values as one
+    row array (``LogBlock.rows`` in the run's ``row_layout``) whose views the fields are."""
+    from hydrocascade.recorders.base import row_layout, row_views
+
+    nj, nc = len(info.joint_names), len(info.cylinder_names)
+    ncol = info.fields.layout(nj, nc)[0]
+    layout = row_layout(info.fields, nj, nc)
+    out = []
+    for b in blocks:
+        rows = np.empty((len(b), ncol))
+        for topic, name, c, width in layout:
+            if width is None:
+                rows[:, c] = b.topics[topic][name]
+            else:
+                rows[:, c:c + width] = b.topics[topic][name]
+        out.append(LogBlock(time_ns=b.time_ns.copy(), topics=row_views(rows, layout),
+                            poses={k: v.copy() for k, v in b.poses.items()}, rows=rows,
+                            layout=layout))
+    return out

@@ -248,6 +248,28 @@ def test_the_compiled_encoder_is_the_sdk_encoding_at_awkward_values():
     assert got == _sdk_cylinders(scene, t, sites)
 
 
+def test_the_scene_samples_the_rows_sample_rows_picks():
+    """The MCAP recorder picks the scene's rows with a compiled copy of
+    geometry.sample_rows (the rows the rerun recording poses the arm at): the same rows
+    for any cut of the run into blocks and any rate."""
+    from hydrocascade.recorders.geometry import sample_rows
+    from hydrocascade.recorders.mcap_log import _sample_rows
+
+    rng = np.random.default_rng(3)
+    for rate, step in ((50.0, 1_000_000), (50.0, 125_000), (30.0, 7_000_000), (1000.0, 999_999)):
+        t = np.cumsum(rng.integers(1, 3, 4000)) * step
+        cuts = np.sort(rng.choice(np.arange(1, t.size), 40, replace=False))
+        last_np = last_c = None
+        for part in np.split(t, cuts):
+            want, last_np = sample_rows(part, rate, last_np)
+            idx = np.empty(part.size, dtype=np.int64)
+            n, new = _sample_rows(part, max(1, round(1e9 / rate)), last_c is not None,
+                                  0 if last_c is None else last_c, idx)
+            last_c = int(new) if n else last_c
+            assert idx[:n].tolist() == want.tolist()
+            assert last_c == last_np
+
+
 # -- frames -------------------------------------------------------------------------------
 
 def test_one_transform_per_body_from_world(run):

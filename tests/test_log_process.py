@@ -62,6 +62,25 @@ def test_the_child_writes_the_recording_the_process_itself_writes(tmp_path):
         assert here[key] == there[key], key
 
 
+def test_blocks_with_their_rows_give_the_same_recording(tmp_path):
+    """The simulation's blocks go through the pipe as one row array each (and are cut into
+    fields again by the child): the recording is the one written from the fields."""
+    from hydrocascade.recorders.process import ProcessRecorder
+    from hydrocascade.recorders.rerun_log import RerunRecorder
+
+    info = synth.make_info()
+    blocks = synth.make_blocks(info, duration=6.0, block_s=0.1)
+    _write(RerunRecorder(tmp_path / "here.rrd"), info, blocks)
+    _write(ProcessRecorder("rerun", tmp_path / "child.rrd"), info, synth.with_rows(info, blocks))
+    _write(RerunRecorder(tmp_path / "rows.rrd"), info, synth.with_rows(info, blocks))
+    here = _content(tmp_path / "here.rrd")
+    for other in ("child.rrd", "rows.rrd"):
+        there = _content(tmp_path / other)
+        assert here.keys() == there.keys()
+        for key in here:
+            assert here[key] == there[key], (other, key)
+
+
 def test_one_child_serves_the_runs_of_a_process_one_after_another(tmp_path):
     from hydrocascade.recorders import process
 

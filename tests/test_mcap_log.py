@@ -258,6 +258,58 @@ def test_messages_are_those_of_the_plain_encoder(tmp_path, block_s, chunk_size):
             assert g == w, (topic, g[0], g[2][:120], w[2][:120])
 
 
+def test_a_block_with_its_rows_writes_the_same_file(tmp_path):
+    """The simulation's blocks carry their values as one row array (``LogBlock.rows``),
+    which the recorder encodes in one piece; the file is byte for byte the one written
+    from the fields alone."""
+    info = synth.make_info()
+    blocks = synth.make_blocks(info, duration=0.6, block_s=0.037)
+    blocks[1].topics["/cylinder/state"]["p_a"][3, 1] = np.nan
+    blocks[2].topics["/cylinder/state"]["z"][2, 0] = -0.0
+    _write(tmp_path / "fields.mcap", blocks, info)
+    rows = synth.with_rows(info, blocks)
+    assert all(b.rows is not None for b in rows)
+    _write(tmp_path / "rows.mcap", rows, info)
+    assert (tmp_path / "rows.mcap").read_bytes() == (tmp_path / "fields.mcap").read_bytes()
+
+
+def test_the_simulation_hands_its_rows_over_with_the_fields_as_their_views():
+    """What the recorders may rely on: every field of a simulation's block is the view of
+    ``block.rows`` that ``block.layout`` gives, and a copy keeps it so."""
+    from hydrocascade.config import load_config
+    from hydrocascade.recorders.base import row_layout
+    from hydrocascade.sim import Simulation
+
+    seen = []
+
+    class Check:
+        def open(self, info):
+            pass
+
+        def write(self, block):
+            for b in (block, block.copy()):
+                assert b.rows is not None and b.rows.flags.c_contiguous
+                assert b.rows.shape[0] == len(b)
+                for topic, name, c, width in b.layout:
+                    arr = b.topics[topic][name]
+                    want = b.rows[:, c] if width is None else b.rows[:, c:c + width]
+                    assert np.shares_memory(arr, b.rows) and arr.shape == want.shape
+                    assert np.array_equal(arr, want, equal_nan=True)
+            seen.append(block.copy())
+
+        def close(self, *a):
+            pass
+
+    sim = Simulation(load_config(None, ["simulation.duration=0.25"]))
+    sim.run([Check()], block_size=100)
+    assert len(seen) == 3
+    info = sim.run_info()
+    assert seen[0].layout == row_layout(info.fields, len(info.joint_names),
+                                        len(info.cylinder_names))
+    assert {t: set(f) for t, f in seen[0].topics.items()} == \
+        {t: set(f) for t, f in info.fields.topics.items()}
+
+
 def test_chunks_are_closed_as_soon_as_the_next_row_could_not_join(tmp_path):
     """A chunk whose 0.1 s are full is written at the end of the block that filled it (not
     when the next row arrives), so a hard kill then loses nothing of it; the chunks are

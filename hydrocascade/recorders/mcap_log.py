@@ -218,16 +218,16 @@ def _put_record(out, pos, ch, seq, tns, data, a, b):
 
 
 @jit
-def _encode_rows(src, ncol, slot_col, slot_pre, pre, topic_slots, topic_suffix, chan, seq0,
-                 time_ns, out, rec_off, row_end, lk_data, lk_chan, lk_seq, lk_off, sc_rows,
-                 sc_chan, sc_seq, sc_data, sc_span, sc_off):
+def _encode_rows(src, slot_pre, pre, topic_slots, topic_suffix, chan, seq0, time_ns, out,
+                 rec_off, row_end, lk_data, lk_chan, lk_seq, lk_off, sc_rows, sc_chan, sc_seq,
+                 sc_data, sc_span, sc_off):
     """Message records of every row into ``out``: the state topics, then the scene records
     of the row; returns the bytes used.
 
-    src: the orjson text of the block's rows, ``[[v0,v1,...],[...],...]``, ``ncol`` values
-    per row; slot_col[s], slot_pre[s] = (offset, length) in ``pre``: the row column and
-    the template text before slot s; topic t has slots topic_slots[t]..topic_slots[t+1]
-    and closes with topic_suffix[t] = (offset, length) in ``pre``; chan[t] its channel id.
+    src: the orjson text of the block's rows, ``[[v0,v1,...],[...],...]``, whose values
+    are the message slots in order; slot_pre[s] = (offset, length) in ``pre``: the
+    template text before slot s; topic t has slots topic_slots[t]..topic_slots[t+1] and
+    closes with topic_suffix[t] = (offset, length) in ``pre``; chan[t] its channel id.
     Scene: lk_data (empty: none) is one message on channel lk_chan, sequence lk_seq, after
     the first row's state records (its offset into lk_off[0]); sampled row sc_rows[j]
     (ascending) is followed by one record per kind kk: channel sc_chan[kk], sequence
@@ -235,13 +235,6 @@ def _encode_rows(src, ncol, slot_col, slot_pre, pre, topic_slots, topic_suffix, 
     sc_off[j, kk]. Out: rec_off[i, t] where the record of row i, topic t starts; row_end[i]
     where row i's records end.
     """
-    # slots in row order (the simulation's layout): each value is copied as it is found;
-    # else the row's values are located first
-    ordered = slot_col.shape[0] == ncol
-    for s in range(slot_col.shape[0]):
-        ordered = ordered and slot_col[s] == s
-    v0 = np.empty(ncol, dtype=np.int64)  # where each value of the row starts, ends
-    v1 = np.empty(ncol, dtype=np.int64)
     pos = 0
     ntop = chan.shape[0]
     nk = sc_chan.shape[0]
@@ -250,13 +243,6 @@ def _encode_rows(src, ncol, slot_col, slot_pre, pre, topic_slots, topic_suffix, 
     nsc = sc_rows.shape[0]
     for i in range(time_ns.shape[0]):
         j += 2
-        if not ordered:
-            for c in range(ncol):
-                v0[c] = j
-                while src[j] != 44 and src[j] != 93:  # ',' ']'
-                    j += 1
-                v1[c] = j
-                j += 1
         tns = time_ns[i]
         seq = seq0 + i
         for t in range(ntop):
@@ -268,19 +254,13 @@ def _encode_rows(src, ncol, slot_col, slot_pre, pre, topic_slots, topic_suffix, 
                 for b in range(slot_pre[s, 1]):
                     out[pos + b] = pre[o + b]
                 pos += slot_pre[s, 1]
-                if ordered:
-                    ch = src[j]
-                    while ch != 44 and ch != 93:  # ',' ']'
-                        out[pos] = ch
-                        pos += 1
-                        j += 1
-                        ch = src[j]
+                ch = src[j]  # the value, up to the ',' or ']' after it
+                while ch != 44 and ch != 93:
+                    out[pos] = ch
+                    pos += 1
                     j += 1
-                else:
-                    c = slot_col[s]
-                    for b in range(v1[c] - v0[c]):
-                        out[pos + b] = src[v0[c] + b]
-                    pos += v1[c] - v0[c]
+                    ch = src[j]
+                j += 1
             o = topic_suffix[t, 0]
             for b in range(topic_suffix[t, 1]):
                 out[pos + b] = pre[o + b]
@@ -343,9 +323,9 @@ def _chunk_breaks(time_ns, row_end, t0, have, used, span, limit, breaks):
 
 
 class _Plan:
-    """What :func:`_encode_rows` needs for a run's topics and sizes: the message templates
-    and, for each value slot, its column in the run's log rows
-    (:func:`~hydrocascade.recorders.base.row_layout`)."""
+    """What :func:`_encode_rows` needs for a run's topics and sizes: the message templates,
+    whose value slots are the columns of the run's log rows
+    (:func:`~hydrocascade.recorders.base.row_layout`) in order."""
 
     def __init__(self, channels: dict[str, int], n_joints: int, n_cylinders: int,
                  table: FieldTable = DEFAULT_TABLE):
@@ -377,7 +357,9 @@ class _Plan:
             suffix.append((len(pre), len(text)))
             pre += text
             topic_slots.append(len(slot_col))
-        self.slot_col = np.array(slot_col, dtype=np.int64)
+        if slot_col != list(range(self.ncol)):  # FieldTable.fields are in topic order
+            raise ValueError("the log row's columns are not in the order of the messages' "
+                             "fields (FieldTable.fields must be in topic order)")
         self.slot_pre = np.array(slot_pre, dtype=np.int64).reshape(-1, 2)
         self.pre = np.frombuffer(bytes(pre), dtype=np.uint8)
         self.topic_slots = np.array(topic_slots, dtype=np.int64)
@@ -655,10 +637,9 @@ class McapRecorder:
         lk_off = np.zeros(1, dtype=np.int64)
         sc_off = np.empty((sc_rows.shape[0], sc_chan.shape[0]), dtype=np.int64)
         lk_chan = self._scene_cids.get(LINKS_TOPIC, 0)
-        _encode_rows(src, plan.ncol, plan.slot_col, plan.slot_pre, plan.pre, plan.topic_slots,
-                     plan.topic_suffix, plan.chan, self._rows, time_ns, out, rec_off, row_end,
-                     links, lk_chan, 0, lk_off, sc_rows, sc_chan, sc_seq, sc_data, sc_span,
-                     sc_off)
+        _encode_rows(src, plan.slot_pre, plan.pre, plan.topic_slots, plan.topic_suffix,
+                     plan.chan, self._rows, time_ns, out, rec_off, row_end, links, lk_chan, 0,
+                     lk_off, sc_rows, sc_chan, sc_seq, sc_data, sc_span, sc_off)
         breaks = np.empty(k, dtype=np.int64)
         nb = _chunk_breaks(time_ns, row_end, self._pend_t0, self._pend_rows, self._pend_bytes,
                            self._chunk_span_ns, int(self.chunk_size), breaks)
