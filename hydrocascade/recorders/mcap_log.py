@@ -50,15 +50,20 @@ row period on, could not join it), not when the next row arrives: what a block
 completed is on disk when ``write`` returns, and the chunks are the same.
 
 Speed (docs/performance.md): a block is encoded in bulk, never one Python call per
-message. One orjson call writes every value column of the block (shortest round-trip
-floats, ``null`` for non-finite), and a compiled kernel (:func:`_encode_rows`) cuts
-those columns into values and lays out the message records of every row (record
-header, then the JSON text from a per-topic template), followed by the row's scene
-records, so the messages are byte for byte those ``orjson.dumps({field: value, ...})``
-writes (``tests/test_mcap_log.py`` compares them). The message indexes and the summary
-are written with the ``mcap`` library's record classes; chunks are compressed with zstd
-at level 1 (about twice the speed of the default level 3 for 15 % larger chunks; the
-negative levels gain little more speed for 60 % larger chunks).
+message. One orjson call writes the block's rows (``LogBlock.rows``, the simulation's row
+array as it is, or assembled from the fields: shortest round-trip floats, ``null`` for
+non-finite), and a compiled kernel (:func:`_encode_rows`) walks that text once, row by
+row, laying out the message records of every row (record header, then the JSON text
+from a per-topic template with the row's values in order), followed by the row's scene
+records (all of a block's scene messages come from one compiled call,
+:meth:`~hydrocascade.recorders.foxglove_scene.FoxgloveScene.samples`), so the messages
+are byte for byte those ``orjson.dumps({field: value, ...})`` writes
+(``tests/test_mcap_log.py`` compares them). The message indexes and the summary are
+written with the ``mcap`` library's record classes; chunks are compressed with zstd at
+level 1 (about twice the speed of the default level 3 for 15 % larger chunks; the
+negative levels gain little more speed for 60 % larger chunks) with a 128 kB window and a
+4 kB hash table (:data:`ZSTD_PARAMS`: on the paper's run 10 % less time than level 1's
+defaults for a chunk's size, and 4 % smaller chunks; any zstd decoder reads them).
 """
 
 from __future__ import annotations
@@ -174,8 +179,8 @@ def estimate_row_bytes(n_joints: int, n_cylinders: int,
 
 
 ZSTD_LEVEL = 1
-#: zstd level 1 with a 128 kB window and a 4 kB hash table (the defaults for a chunk's size
-#: are 256 kB and 16 kB): 10 % faster on the log's chunks, and 4 % smaller
+#: zstd level 1 with a 128 kB window and a 4 kB hash table (level 1's defaults for a chunk
+#: of 100-200 kB are 256 kB and 16 kB): 10 % faster on the log's chunks, and 4 % smaller
 ZSTD_PARAMS = dict(window_log=17, hash_log=12, min_match=7)
 #: opcode + record length + channel id + sequence + log time + publish time
 _MSG_HEADER = 1 + 8 + 2 + 4 + 8 + 8
