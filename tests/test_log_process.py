@@ -290,6 +290,9 @@ def test_a_run_directory_through_the_child_and_in_process_hold_the_same_recordin
     from hydrocascade.runner import run_to_directory
 
     cfg = load_config(overrides=["simulation.duration=0.3"])
+    # a warm-up first: with a cold kernel cache the first run's compile stretches its wall
+    # time, and rerun cuts a slow stream's chunks by time (the same rows, other chunks)
+    run_to_directory(cfg, tmp_path / "warm", handle_signals=False, background_logs=True)
     a = run_to_directory(cfg, tmp_path / "child", handle_signals=False, background_logs=True)
     b = run_to_directory(cfg, tmp_path / "here", handle_signals=False, background_logs=False)
     assert a.exit_code == b.exit_code == 0
