@@ -326,8 +326,9 @@ def run_paper_experiment(out: Path | None, overrides: list[str] | None = None,
         if rep_:
             print(f"stability monitor, {name} (docs/stability.md):")
             print("\n".join(f"  {line}" for line in format_report(rep_).splitlines()))
+    names = [*PAPER_FIGURES] + ([doc["stability_figure"]] if "stability_figure" in doc else [])
     print(f"runs and log read-back {t_runs:.1f} s; wrote {out / 'comparison.md'}, "
-          f"{out / 'comparison.json'} and {len(figs)} figures ({', '.join(PAPER_FIGURES)}) in "
+          f"{out / 'comparison.json'} and {len(names)} figures ({', '.join(names)}) in "
           f"{doc['wall_time']['total']:.1f} s")
     if any(r["status"] == "diverged" for r in runs.values()):
         return 3
