@@ -26,8 +26,11 @@ What the recording holds (application id ``hydrocascade``, timeline
   second tab, "Stability monitor": V's parts (scaled and in joules), dV/dt,
   alpha, D-bar and |rho|, the residual set with the error (docs/stability.md).
 
-Everything per sample goes through ``send_columns`` once per block (one
-chunk per entity and block), never one ``log`` call per sample.
+Everything per sample is sent in batches (``batch_seconds`` of simulated time), never one
+``log`` call per sample: the series as one Arrow record batch, a column per series tagged
+with its entity path (rerun cuts it into one chunk per entity, as one ``send_columns`` per
+series would, for a third of the calling thread's time), the 3D data with one
+``send_columns`` per entity.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -228,15 +232,15 @@ class RerunRecorder:
 
     ``geometry_rate_hz``: rate of the 3D data (body transforms, cylinders);
     ``None`` logs it at every sample. The series are always at the full rate.
-    ``batch_seconds``: blocks are copied (one copy per field) and sent together
-    once this much simulated time is pending (and on close): one chunk per entity
-    per batch. The cost is mostly per chunk sent: measured on the rig at 1 kHz,
-    per simulated 24 s, 1 s batches take 0.11-0.14 s of the calling thread and
-    5 s batches 0.04-0.06 s (file 14.6 and 14.0 MB; each chunk carries an Arrow
-    schema, each row a 16-byte row id; rerun encodes and writes the file on its
-    own threads). A batch holds about 0.5 MB per simulated second. A process
-    killed hard loses the batch in progress (the MCAP log is the one that
-    bounds the loss to 0.1 s).
+    ``batch_seconds``: blocks are copied (their rows as one copy, or one copy per field)
+    and sent together once this much simulated time is pending (and on close): one chunk
+    per entity per batch. The cost is mostly per chunk sent: measured on the paper's run
+    (1 kHz rows, 37 series), per simulated 24 s, 1 s batches take 0.07 s of the calling
+    thread and 0.16 s of the process (rerun encodes and writes the file on its own
+    threads), 5 s batches 0.03 s and 0.09 s (files 20.3 and 19.6 MB; each chunk carries
+    an Arrow schema, each row a 16-byte row id). A batch holds about 0.6 MB per simulated
+    second. A process killed hard loses the batch in progress (the MCAP log is the one
+    that bounds the loss to 0.1 s).
     """
 
     def __init__(self, path: str | Path, geometry_rate_hz: float | None = GEOMETRY_RATE_HZ,
@@ -254,6 +258,7 @@ class RerunRecorder:
         self._series_cols: list[tuple[str, int, int | None]] = []  # (path, field index, column)
         self._series_rowcol: list[int] = []  # each series' column in the rows of a block
         self._layout: tuple = ()  # the run's row_layout
+        self._series_schema: pa.Schema | None = None  # the record batch of all series
         self._rec: rr.RecordingStream | None = None
         self._closed = False
         self._info: RunInfo | None = None
@@ -290,6 +295,10 @@ class RerunRecorder:
 
         # series entities and their static styles
         self._layout = row_layout(info.fields, len(info.joint_names), len(info.cylinder_names))
+        scalars = next(iter(rr.Scalars.columns(scalars=np.zeros(1)))).component_descriptor()
+        tag = {b"rerun:archetype": scalars.archetype, b"rerun:component": scalars.component,
+               b"rerun:component_type": scalars.component_type}
+        columns = [pa.field(TIMELINE, pa.duration("ns"))]
         styles = _series_styles(info)
         for topic, fields in info.fields.topics.items():
             for field in fields:
@@ -301,9 +310,12 @@ class RerunRecorder:
                     self._series_cols.append((path, len(self._field_keys) - 1,
                                               None if els is None else j))
                     self._series_rowcol.append(self._layout[len(self._field_keys) - 1][2] + j)
+                    columns.append(pa.field(f"series{len(columns)}", pa.float64(), metadata={
+                        b"rerun:entity_path": path, **tag}))
                     name, colour, width = styles[path]
                     rec.log(path, rr.SeriesLines(names=[name], colors=[colour], widths=[width]),
                             static=True)
+        self._series_schema = pa.schema(columns)
 
     def _log_geometry(self, rec: rr.RecordingStream, geo: SceneGeometry) -> None:
         frames = geo.frames
@@ -402,8 +414,13 @@ class RerunRecorder:
                       for i in range(len(self._field_keys))]
             cols = [fields[f_i] if j is None else np.ascontiguousarray(fields[f_i][:, j])
                     for _path, f_i, j in self._series_cols]
-        for (path, _f_i, _j), col in zip(self._series_cols, cols, strict=True):
-            rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(scalars=col))
+        # every series in one record batch: a column per series, tagged with its entity
+        # path and Scalars' component, which rerun cuts into one chunk per entity (what a
+        # send_columns per series sends, for a third of its cost)
+        batch = pa.RecordBatch.from_arrays(
+            [times[0].as_arrow_array(), *(pa.array(c, type=pa.float64()) for c in cols)],
+            schema=self._series_schema)
+        rr.send_record_batch(batch, recording=rec, index=TIMELINE)
         poses = self._pend_poses
         self._pend_t, self._pend_fields, self._pend_poses = [], [], []
         self._pend_rows = 0
