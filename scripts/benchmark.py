@@ -367,63 +367,20 @@ def _simulate_cmd(overrides: list[str], duration: float, out: Path) -> list[str]
             [a for o in overrides for a in ("--set", o)])
 
 
-def _adopt_orphans() -> bool:
-    """Make this process the subreaper of its descendants (Linux): the log writer a command
-    leaves behind is then reparented here, so that its CPU time can be counted."""
-    try:
-        import ctypes
-
-        return ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0) == 0  # CHILD_SUBREAPER
-    except (OSError, AttributeError):
-        return False
-
-
-def _my_children() -> set[int]:
-    """The pids whose parent is this process (from /proc; empty elsewhere)."""
-    me, out = os.getpid(), set()
-    try:
-        names = os.listdir("/proc")
-    except OSError:
-        return out
-    for name in names:
-        if name.isdigit():
-            try:
-                with open(f"/proc/{name}/stat") as f:
-                    if int(f.read().rsplit(")", 1)[1].split()[1]) == me:
-                        out.add(int(name))
-            except (OSError, ValueError, IndexError):
-                pass
-    return out
-
-
-def _timed(cmd: list[str], env: dict, cwd: Path) -> tuple[float, float, float | None]:
-    """(wall, CPU, CPU of its log writer) of a whole command: from its start until it
-    exited, as the shell's ``time`` sees it (the CPU of the process itself), and the CPU of
-    the log-writing process it started (which outlives it by a moment: it closes when the
-    command's pipe does), counted once it exited; None where this process cannot adopt it
-    (not Linux)."""
-    adopt = _adopt_orphans()
-    before = _my_children() if adopt else set()
+def _timed(cmd: list[str], env: dict, cwd: Path) -> tuple[float, float]:
+    """(wall, CPU) of a whole command: from its start until it exited, as the shell's
+    ``time`` sees it (the CPU of the process itself, not of the log writer it starts)."""
     with tempfile.TemporaryFile() as err:
         w0 = time.perf_counter()
         proc = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL, stderr=err)
         _pid, status, ru = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - w0
         proc.returncode = os.waitstatus_to_exitcode(status)
-        writer = None
-        if adopt:
-            writer = 0.0
-            for pid in _my_children() - before - {proc.pid}:
-                try:
-                    _p, _s, cru = os.wait4(pid, 0)
-                except ChildProcessError:
-                    continue
-                writer += cru.ru_utime + cru.ru_stime
         if proc.returncode:
             err.seek(0)
             raise RuntimeError(f"{' '.join(cmd[3:])}: exit {proc.returncode}: "
                                f"{err.read().decode(errors='replace')[-2000:]}")
-    return wall, ru.ru_utime + ru.ru_stime, writer
+    return wall, ru.ru_utime + ru.ru_stime
 
 
 def whole_command(overrides: list[str], repeats: int, long_s: float = 96.0,
@@ -461,24 +418,15 @@ def whole_command(overrides: list[str], repeats: int, long_s: float = 96.0,
 def _command_figures(runs: dict, long_s: float, repeats: int) -> dict:
     out: dict = {"long_s": long_s, "repeats": repeats}
     for k, rs in runs.items():
-        walls = [r[0] for r in rs]
+        walls = [w for w, _c in rs]
         out[k] = {"wall_s": _median(walls), "wall_min_s": min(walls), "wall_max_s": max(walls),
-                  "cpu_s": _median([r[1] for r in rs]), "all_wall_s": walls}
-        if all(r[2] is not None for r in rs):
-            out[k]["log_writer_cpu_s"] = _median([r[2] for r in rs])
-    pairs = list(zip(runs["paper_24s"], runs["long"], strict=True))
-    marg = [(lr[0] - sr[0]) / (long_s - 24.0) for sr, lr in pairs]
+                  "cpu_s": _median([c for _w, c in rs]), "all_wall_s": walls}
+    marg = [(lw - sw) / (long_s - 24.0) for (sw, _), (lw, _) in zip(runs["paper_24s"],
+                                                                 runs["long"], strict=True)]
     out["marginal_s_per_sim_s"] = _median(marg)
     out["marginal_min_max"] = [min(marg), max(marg)]
     out["marginal_real_time_factor"] = 1.0 / out["marginal_s_per_sim_s"]
     out["paper_24s_real_time_factor"] = 24.0 / out["paper_24s"]["wall_s"]
-    # the CPU of a simulated second: the simulating process (its MCAP thread included) and
-    # the log writer (run.rrd)
-    out["marginal_cpu_s_per_sim_s"] = _median([(lr[1] - sr[1]) / (long_s - 24.0)
-                                               for sr, lr in pairs])
-    if all(r[2] is not None for sr, lr in pairs for r in (sr, lr)):
-        out["marginal_log_writer_cpu_s_per_sim_s"] = _median(
-            [(lr[2] - sr[2]) / (long_s - 24.0) for sr, lr in pairs])
     return out
 
 
@@ -766,22 +714,6 @@ def main(argv=None) -> int:
     return 0
 
 
-def _writer(x: dict) -> str:
-    """The log writer's CPU of one command's figures, for the table."""
-    return f"{x['log_writer_cpu_s']:.2f}" if "log_writer_cpu_s" in x else "-"
-
-
-def _marginal_cpu(w: dict) -> str:
-    """The CPU of a simulated second, as a sentence (when it was measured)."""
-    if "marginal_cpu_s_per_sim_s" not in w:
-        return ""
-    text = f" CPU per simulated second: {1e3 * w['marginal_cpu_s_per_sim_s']:.1f} ms in the " \
-        "simulating process (its MCAP thread included)"
-    if "marginal_log_writer_cpu_s_per_sim_s" in w:
-        text += f", {1e3 * w['marginal_log_writer_cpu_s_per_sim_s']:.1f} ms in the log writer"
-    return text + "."
-
-
 def figures_table(res: dict) -> str:
     """The benchmark table: every time also as a multiple of the bare loop's (a)."""
     m, c, r, rr = res["meta"], res["cases"], res["ratios"], res["ratios_min_max"]
@@ -803,15 +735,14 @@ def figures_table(res: dict) -> str:
     if w:
         lines += ["", "The whole `hydrocascade simulate` command (fresh processes, warm numba "
                   "cache, both logs), median [min-max] of the repeats:", "",
-                  "| command | wall (s) | CPU of the process (s) | CPU of the log writer (s) "
-                  "| x bare (a) |",
-                  "|---|---:|---:|---:|---:|"]
+                  "| command | wall (s) | CPU of the process (s) | x bare (a) |",
+                  "|---|---:|---:|---:|"]
         for k, label in (("startup", "`--duration 0.1` (start-up)"),
                          ("paper_24s", "the 24 s experiment"),
                          ("long", f"`--duration {w['long_s']:g}`")):
             x = w[k]
             lines.append(f"| {label} | {x['wall_s']:.2f} [{x['wall_min_s']:.2f}-"
-                         f"{x['wall_max_s']:.2f}] | {x['cpu_s']:.2f} | {_writer(x)} | "
+                         f"{x['wall_max_s']:.2f}] | {x['cpu_s']:.2f} | "
                          f"{x['wall_s'] / c['a']['wall_s']:.2f} |")
         if "against" in w:
             v = w["against"]
@@ -820,7 +751,7 @@ def figures_table(res: dict) -> str:
                              ("long", f"`--duration {w['long_s']:g}`, before")):
                 x = v[k]
                 lines.append(f"| {label} | {x['wall_s']:.2f} [{x['wall_min_s']:.2f}-"
-                             f"{x['wall_max_s']:.2f}] | {x['cpu_s']:.2f} | {_writer(x)} | "
+                             f"{x['wall_max_s']:.2f}] | {x['cpu_s']:.2f} | "
                              f"{x['wall_s'] / c['a']['wall_s']:.2f} |")
         mg = w["marginal_s_per_sim_s"]
         lines += ["", f"Marginal cost of a simulated second with both logs, "
@@ -829,14 +760,13 @@ def figures_table(res: dict) -> str:
                   f"{1e3 * w['marginal_min_max'][1]:.1f}], {w['marginal_real_time_factor']:.0f}x "
                   f"real time, {mg / a_per_s:.2f}x the bare loop's "
                   f"{1e3 * a_per_s:.1f} ms; the 24 s command as a whole "
-                  f"{w['paper_24s_real_time_factor']:.1f}x real time." + _marginal_cpu(w) +
+                  f"{w['paper_24s_real_time_factor']:.1f}x real time." +
                   (" Before (the other checkout, same repeats): {:.1f} ms, {:.0f}x real time, "
                    "{:.2f}x the bare loop; the 24 s command {:.1f}x real time.".format(
                        1e3 * w["against"]["marginal_s_per_sim_s"],
                        w["against"]["marginal_real_time_factor"],
                        w["against"]["marginal_s_per_sim_s"] / a_per_s,
-                       w["against"]["paper_24s_real_time_factor"]) + _marginal_cpu(w["against"])
-                   if "against" in w else "")]
+                       w["against"]["paper_24s_real_time_factor"]) if "against" in w else "")]
     files = c["c_background"].get("file_bytes", {})
     if files:
         lines += ["", "Files of a {:g} s run: run.mcap {:.1f} MB, run.rrd {:.1f} MB.".format(
