@@ -366,7 +366,7 @@ def _sources_digest() -> str:
     h = hashlib.sha256(_kernel_sources_digest())
     for root, dirs, files in os.walk(_HERE):
         dirs[:] = sorted(d for d in dirs if not d.startswith((".", "__")))
-        if root == _HERE:
+        if root in KERNEL_DIRS:  # in the package-wide digest already
             continue
         for n in sorted(files):
             if n.endswith(".py"):

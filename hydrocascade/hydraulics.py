@@ -117,6 +117,7 @@ __all__ = [
     "pressure_rates",
     "pressure_step",
     "pressure_step_exponential",
+    "rates_and_jacobian",
     "regularised_root",
     "regularised_root_slope",
     "spool_step",
@@ -344,6 +345,26 @@ def pressure_rates(y, ydot, p_a, p_b, Q_a, Q_b, A_a, A_b, stroke, V_a0, V_b0, be
 
 
 @jit
+def rates_and_jacobian(y, ydot, p_a, p_b, x, A_a, A_b, stroke, V_a0, V_b0, beta, C_li,
+                       p_s, p_r, k_a, k_b, dp_e):
+    """The chamber pressure rates (Pa/s, :func:`pressure_rates`) at the valve opening x,
+    y, ydot held, and per chamber J = -d(rate)/dp = beta/V (k |x| R'(dp_edge) + C_li) >= 0
+    (1/s), dp_edge the drop over the edge open for the sign of x (:func:`open_edge_drops`;
+    x >= 0: p_s - p_a and p_b - p_r; x < 0: p_a - p_r and p_s - p_b). Returns
+    (rate_a, rate_b, J_a, J_b): what the pressure steps below share."""
+    d_a, d_b = open_edge_drops(x >= 0.0, p_a, p_b, p_s, p_r)
+    q_a = orifice_flow(k_a, x, d_a, dp_e)
+    q_b = orifice_flow(k_b, x, d_b, dp_e)
+    r_a, r_b = pressure_rates(y, ydot, p_a, p_b, q_a, q_b, A_a, A_b, stroke, V_a0, V_b0, beta,
+                              C_li)
+    v_a, v_b = chamber_volumes(y, A_a, A_b, stroke, V_a0, V_b0)
+    ax = abs(x)
+    j_a = beta / v_a * (k_a * ax * regularised_root_slope(d_a, dp_e) + C_li)
+    j_b = beta / v_b * (k_b * ax * regularised_root_slope(d_b, dp_e) + C_li)
+    return r_a, r_b, j_a, j_b
+
+
+@jit
 def pressure_step(
     y, ydot, p_a, p_b, x, dt, A_a, A_b, stroke, V_a0, V_b0, beta, C_li,
     p_s, p_r, k_a, k_b, dp_e, p_min,
@@ -359,17 +380,8 @@ def pressure_step(
     clamped to the cavitation floor p_min (Pa). The edges, flows and rates are
     those of :func:`open_edge_drops`, :func:`orifice_flow` and :func:`pressure_rates`.
     """
-    d_a, d_b = open_edge_drops(x >= 0.0, p_a, p_b, p_s, p_r)
-    q_a = orifice_flow(k_a, x, d_a, dp_e)
-    q_b = orifice_flow(k_b, x, d_b, dp_e)
-    r_a, r_b = pressure_rates(y, ydot, p_a, p_b, q_a, q_b, A_a, A_b, stroke, V_a0, V_b0, beta,
-                              C_li)
-    v_a, v_b = chamber_volumes(y, A_a, A_b, stroke, V_a0, V_b0)
-    g_a = beta / v_a
-    g_b = beta / v_b
-    ax = abs(x)
-    j_a = g_a * (k_a * ax * regularised_root_slope(d_a, dp_e) + C_li)
-    j_b = g_b * (k_b * ax * regularised_root_slope(d_b, dp_e) + C_li)
+    r_a, r_b, j_a, j_b = rates_and_jacobian(y, ydot, p_a, p_b, x, A_a, A_b, stroke, V_a0,
+                                            V_b0, beta, C_li, p_s, p_r, k_a, k_b, dp_e)
     pa_new = p_a + dt * r_a / (1.0 + dt * j_a)
     pb_new = p_b + dt * r_b / (1.0 + dt * j_b)
     if pa_new < p_min:
@@ -395,15 +407,8 @@ def pressure_step_exponential(
     whole Jacobian of the flows (leakage couples the chambers: :func:`leakage_step`).
     Both results are then clamped to the cavitation floor p_min (Pa).
     """
-    d_a, d_b = open_edge_drops(x >= 0.0, p_a, p_b, p_s, p_r)
-    q_a = orifice_flow(k_a, x, d_a, dp_e)
-    q_b = orifice_flow(k_b, x, d_b, dp_e)
-    r_a, r_b = pressure_rates(y, ydot, p_a, p_b, q_a, q_b, A_a, A_b, stroke, V_a0, V_b0, beta,
-                              C_li)
-    v_a, v_b = chamber_volumes(y, A_a, A_b, stroke, V_a0, V_b0)
-    ax = abs(x)
-    j_a = beta / v_a * (k_a * ax * regularised_root_slope(d_a, dp_e) + C_li)
-    j_b = beta / v_b * (k_b * ax * regularised_root_slope(d_b, dp_e) + C_li)
+    r_a, r_b, j_a, j_b = rates_and_jacobian(y, ydot, p_a, p_b, x, A_a, A_b, stroke, V_a0,
+                                            V_b0, beta, C_li, p_s, p_r, k_a, k_b, dp_e)
     pa_new = p_a + r_a * _phi_dt(j_a, dt)
     pb_new = p_b + r_b * _phi_dt(j_b, dt)
     if pa_new < p_min:
