@@ -204,10 +204,23 @@ if HAVE_NUMBA:
 
 
 def jit(fn):
-    """Compile ``fn`` in nopython mode with an on-disk cache (identity without numba)."""
+    """Compile ``fn`` in nopython mode with an on-disk cache (identity without numba), with
+    numba's reference counting (stated, so that a call from a :func:`jit_hot` kernel, which
+    would otherwise pass its own setting on, still compiles it with it)."""
     if not HAVE_NUMBA:
         return fn
-    return _njit(cache=True, nogil=True, fastmath=False)(fn)
+    return _njit(cache=True, nogil=True, fastmath=False, _nrt=True)(fn)
+
+
+def jit_hot(fn):
+    """As :func:`jit`, without numba's reference counting in the function: for a per-step
+    kernel that allocates nothing and returns no array. Such a kernel only borrows the
+    arrays of the records it is given (its caller holds them), so counting their
+    references is pure cost: every record it unpacks would otherwise increment and
+    decrement the count of each of its arrays, an atomic operation each, at every call."""
+    if not HAVE_NUMBA:
+        return fn
+    return _njit(cache=True, nogil=True, fastmath=False, _nrt=False)(fn)
 
 
 def jit_inline(fn):
@@ -326,7 +339,9 @@ def variant(fn, tag: str, stamp: bytes = b""):
     new.__hydrocascade_stamp__ = stamp
     if not jit_enabled():
         return new
-    return _njit(cache=True, nogil=True, fastmath=False)(new)
+    # compiled as fn is (with or without reference counting), cached on its own
+    options = {k: v for k, v in fn.targetoptions.items() if k != "nopython"}
+    return _njit(cache=True, **options)(new)
 
 
 def _kernel_shape(cfg) -> tuple:

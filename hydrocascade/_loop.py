@@ -43,7 +43,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._jit import jit, kernel_arg, variant
+from ._jit import jit, jit_hot, kernel_arg, variant
 from ._mjc import (
     F_COMVEL,
     F_RNE,
@@ -184,13 +184,13 @@ class LogRecord(NamedTuple):
     site_pos: np.ndarray
 
 
-@jit
+@jit_hot
 def no_probe(t, truth, rec):
     """The probe of a controller without one (does nothing)."""
     return
 
 
-@jit
+@jit_hot
 def write_row(r, t, log, arm, plant, cmd, task, tel):
     """Row r of the log: the state at t, the forces the step from t applies, the
     controller's telemetry ``tel`` (its flat buffer) (:mod:`hydrocascade.logfields` says
@@ -248,7 +248,7 @@ def write_row(r, t, log, arm, plant, cmd, task, tel):
             sp[r, s, k] = arm.site_xpos[s, k]
 
 
-@jit
+@jit_hot
 def fill_truth(truth, arm, plant):
     """The plant's true state at this step into ``truth`` (for a controller's probe): the
     values its log row shows (the velocities are MuJoCo's, the mean over the last step;
@@ -270,7 +270,7 @@ def fill_truth(truth, arm, plant):
         truth.sigma0[i] = plant.fric[0, i, S0]
 
 
-@jit
+@jit_hot
 def arm_mobility(arm, plant, dt):
     """The arm at the current pose (after ``mj_step1``), second-order coupling only.
 
@@ -331,7 +331,7 @@ def arm_mobility(arm, plant, dt):
         arm.qfrc[v] += arm.qfrc_bias[v] - qw[2, v]
 
 
-@jit
+@jit_hot
 def joint_velocity(arm, plant, dt, out):
     """The velocity of every degree of freedom at the step's time t_k, into ``out`` (nv,).
 
@@ -357,7 +357,7 @@ def joint_velocity(arm, plant, dt, out):
         out[v] = qd
 
 
-@jit
+@jit_hot
 def sample_state(arm, plant, dt):
     """What the sensors measure at a controller sample, after ``mj_step1``: the driven
     joints' velocities at the step's time into ``arm.qdot``, the pistons' into
@@ -395,7 +395,7 @@ def sample_state(arm, plant, dt):
         ydot_s[i] = acc
 
 
-@jit
+@jit_hot
 def run_steps(k, phase, t, r, clock, arm, plant, cmd, task, update, probe, ctrl, tel, log):
     """Advance from step k (at ``phase``) until the run ends, the block is full, a
     controller sample needs Python (``ctrl`` None, or not inline) or the controller's

@@ -41,7 +41,7 @@ import numpy as np
 
 from . import friction as fr
 from . import hydraulics as hy
-from ._jit import jit
+from ._jit import jit, jit_hot
 from .config import Config, cylinder_sections, piston_areas
 
 # columns of the per-cylinder parameter table
@@ -117,7 +117,7 @@ def pressure_table(cfg: Config) -> np.ndarray:
     return np.array([1.0 if p.enabled else 0.0, p.p_ref, p.k_sigma0, p.k_sigma1, p.k_F_c])
 
 
-@jit
+@jit_hot
 def direction_params(fric, pdep, i, v, p_a, p_b):
     """The friction parameters (s0, s1, s2, F_c, F_s, v_s, z_ba) of cylinder i for velocity v.
 
@@ -140,7 +140,7 @@ def direction_params(fric, pdep, i, v, p_a, p_b):
     return s0, s1, s2, fc, fs, fric[d, i, VS], fric[d, i, ZBA]
 
 
-@jit
+@jit_hot
 def compress(p, V_new, V_old, beta, p_min):
     """Exact pressure change of a closed chamber whose volume goes V_old -> V_new (Pa).
 
@@ -208,7 +208,7 @@ class PlantRecord(NamedTuple):
     contact: np.ndarray
 
 
-@jit
+@jit_hot
 def plant_step(y, ydot, u, dt, plant):
     """Advance every cylinder's p_a, p_b, u_s, z over the MuJoCo step dt; forces into ``out``.
 
@@ -224,7 +224,7 @@ def plant_step(y, ydot, u, dt, plant):
         plant_step_first_order(y, ydot, u, dt, plant)
 
 
-@jit
+@jit_hot
 def plant_commit(plant):
     """Make the state at the end of the step current (second-order coupling; else nothing).
 
@@ -241,7 +241,7 @@ def plant_commit(plant):
         plant.z[i] = end[i, E_Z]
 
 
-@jit
+@jit_hot
 def plant_step_first_order(y, ydot, u, dt, plant):
     """The first-order coupling: over dt with y and dy/dt held (the module docstring).
 
@@ -305,7 +305,7 @@ def plant_step_first_order(y, ydot, u, dt, plant):
 
 
 
-@jit
+@jit_hot
 def _instant_friction(fmode, fric, pdep, i, z, v, p_a, p_b):
     """Cylinder i's friction force (N) at the bristle state z (m) and velocity v (m/s):
     Eq. 6 with the instantaneous dz/dt (:func:`hydrocascade.friction.bristle_rate`)."""
@@ -318,7 +318,7 @@ def _instant_friction(fmode, fric, pdep, i, z, v, p_a, p_b):
     return fr.friction_force(z, zdot, 1.0, v, s0, s1, s2)
 
 
-@jit
+@jit_hot
 def _mean_speed(v_a, v_b, v_m):
     """Mean of |v| over a sub-step on which v runs from v_a to v_b (m/s), v_m at its middle:
     |v_m| unless v reverses inside the sub-step, then (v_a^2 + v_b^2) / (2 |v_b - v_a|)
@@ -328,7 +328,7 @@ def _mean_speed(v_a, v_b, v_m):
     return abs(v_m)
 
 
-@jit
+@jit_hot
 def plant_step_second_order(y, ydot, u, dt, plant):
     """The second-order coupling: the plant sub-stepped on the stroke MuJoCo is moving along.
 
@@ -522,7 +522,7 @@ def plant_step_second_order(y, ydot, u, dt, plant):
         hist[i, H_F0] = wk[i, W_F0]
 
 
-@jit
+@jit_hot
 def plant_sync(y, plant):
     """Bring the state at the step's start to the strokes y (m) MuJoCo reached (the
     second-order coupling; else nothing): the closed-chamber compression from the

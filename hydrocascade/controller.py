@@ -50,7 +50,7 @@ import numpy as np
 
 from . import friction as fr
 from . import hydraulics as hy
-from ._jit import jit, jit_inline
+from ._jit import jit, jit_hot, jit_inline
 from ._mjc import (
     F_COMPOS,
     F_COMVEL,
@@ -169,7 +169,7 @@ class Controller(Protocol):
 
 
 # ------------------------------------------------------------------ kernels
-@jit
+@jit_hot
 def observer_update(z_hat, ydot, corr, T, fric, pdep, fmode, p_a, p_b, k_v, f_hat):
     """Eq. 11-13 for every cylinder over one sample T (z_hat updated in place).
 
@@ -187,7 +187,7 @@ def observer_update(z_hat, ydot, corr, T, fric, pdep, fmode, p_a, p_b, k_v, f_ha
             f_hat[i] = 0.0
 
 
-@jit
+@jit_hot
 def force_law(f_hd, fhd_rate, y, ydot, p_a, p_b, jbar_s0, K_P, cyl, deadzone_inverse, u):
     """Eq. 18 for every cylinder: the valve command u (V) that makes f_H track f_Hd."""
     for i in range(y.shape[0]):
@@ -235,7 +235,7 @@ def lyapunov(H, s0, e, z_tilde, f_tilde, gains: GainsConfig, sigma0) -> float:
                                 np.atleast_1d(np.asarray(sigma0, dtype=float))))
 
 
-@jit
+@jit_hot
 def _bias(fns, m, d, qvel, dadr, v, rne, out):
     """out = C(q, v) v + G(q) of the controller's model at its current position."""
     for j in range(dadr.shape[0]):
@@ -246,34 +246,35 @@ def _bias(fns, m, d, qvel, dadr, v, rne, out):
         out[j] = rne[dadr[j]]
 
 
-@jit
-def _solve_transposed(J, b, x):
-    """x = J^-T b (Gaussian elimination with partial pivoting; one division for n = 1)."""
+@jit_hot
+def _solve_transposed(J, b, x, lu):
+    """x = J^-T b (Gaussian elimination with partial pivoting on J^T and b, copied into the
+    scratch ``lu`` (n, n + 1); one division for n = 1)."""
     n = b.shape[0]
     if n == 1:
         x[0] = b[0] / J[0, 0]
         return
-    A = J.T.copy()
-    r = b.copy()
+    for i in range(n):
+        for k in range(n):
+            lu[i, k] = J[k, i]
+        lu[i, n] = b[i]
     for c in range(n):
         p = c
         for i in range(c + 1, n):
-            if abs(A[i, c]) > abs(A[p, c]):
+            if abs(lu[i, c]) > abs(lu[p, c]):
                 p = i
         if p != c:
-            for k in range(n):
-                A[c, k], A[p, k] = A[p, k], A[c, k]
-            r[c], r[p] = r[p], r[c]
+            for k in range(n + 1):
+                lu[c, k], lu[p, k] = lu[p, k], lu[c, k]
         for i in range(c + 1, n):
-            f = A[i, c] / A[c, c]
-            for k in range(c, n):
-                A[i, k] -= f * A[c, k]
-            r[i] -= f * r[c]
+            f = lu[i, c] / lu[c, c]
+            for k in range(c, n + 1):
+                lu[i, k] -= f * lu[c, k]
     for i in range(n - 1, -1, -1):
-        s = r[i]
+        s = lu[i, n]
         for k in range(i + 1, n):
-            s -= A[i, k] * x[k]
-        x[i] = s / A[i, i]
+            s -= lu[i, k] * x[k]
+        x[i] = s / lu[i, i]
 
 
 # rows of the controller's work array
@@ -296,7 +297,8 @@ class CascadeGains(NamedTuple):
 
 class ModelRecord(NamedTuple):
     """The controller's own MuJoCo model: struct addresses (:mod:`hydrocascade._mjc`), views
-    of its MjData, the indices of its joints and cylinders, and work arrays."""
+    of its MjData, the indices of its joints and cylinders, and work arrays (``lu``: the
+    scratch of :func:`_solve_transposed`)."""
 
     fns: np.ndarray
     m: int
@@ -316,6 +318,7 @@ class ModelRecord(NamedTuple):
     rne: np.ndarray
     M: np.ndarray
     J: np.ndarray
+    lu: np.ndarray
 
 
 class CascadeParams(NamedTuple):
@@ -424,7 +427,7 @@ def mechanical_terms(t, q, qdot, model, traj, gains, w, H_out, J):
     :class:`ModelRecord`, ``traj`` the reference's kernel parameters, ``gains`` a
     :class:`CascadeGains` (lambda, K_P1, K_D)."""
     (fns, m, d, qpos, qvel, act_len, act_vel, moment, rownnz, rowadr, colind, qadr, dadr,
-     ids, l_min, rne, M, _J) = model
+     ids, l_min, rne, M, _J, _lu) = model
     nj = q.shape[0]
     nc = J.shape[0]
     Lam = gains.Lambda
@@ -511,7 +514,7 @@ def mechanical_terms(t, q, qdot, model, traj, gains, w, H_out, J):
 FC_OBSERVER, FC_STATIC, FC_ADAPTIVE = 0, 1, 2
 
 
-@jit
+@jit_hot
 def static_friction(ydot, fric, pdep, fmode, p_a, p_b, k_v, f_hat):
     """The static Stribeck feed-forward for every cylinder: f_f hat = g_ss(ydot) m(ydot)
     + sigma2 ydot [N] with g_ss the Stribeck curve (:func:`hydrocascade.friction.g_ss`) and
@@ -528,7 +531,7 @@ def static_friction(ydot, fric, pdep, fmode, p_a, p_b, k_v, f_hat):
             f_hat[i] = 0.0
 
 
-@jit
+@jit_hot
 def adapt_level(theta, ydot, js0, T, gamma, lo, hi, fric, pdep, fmode, p_a, p_b, f_hat):
     """The adaptive friction level (after Canudas de Wit and Lischinsky, 1997): the
     observer's dynamic part phi = f_f hat - sigma2 ydot [N] is scaled by theta [-],
@@ -558,7 +561,7 @@ def cascade_update(t, q, qdot, p_a, p_b, rec):
     cascade_kernel(t, Measurement(q, qdot, p_a, p_b, p_a, p_b), rec, rec.state.u)
 
 
-@jit
+@jit_hot
 def cascade_kernel(t, meas, rec, u):
     """The cascade's compiled form (:class:`~hydrocascade.controllers.api.Compiled`): one
     sample of the controller (paper section 3) at the measurement ``meas``; the valve
@@ -596,7 +599,7 @@ def cascade_kernel(t, meas, rec, u):
                 adapt_level(theta, w[_W_YDOT], w[_W_JS0], T, adapt[0], adapt[1], adapt[2],
                             fric, pdep, fmode, p_a, p_b, f_hat)
     # J-bar^T f_Hd = tau, plus the friction estimate
-    _solve_transposed(J, w[_W_TAU, :nj], w[_W_FHD, :nc])
+    _solve_transposed(J, w[_W_TAU, :nj], w[_W_FHD, :nc], rec.model.lu)
     first = state[0] != 0
     for r in range(nc):
         f_hd = w[_W_FHD, r] + f_hat[r]
@@ -648,7 +651,7 @@ class CascadeProbeRecord(NamedTuple):
     monitor: MonitorRecord
 
 
-@jit
+@jit_hot
 def cascade_probe(t, truth, rec):
     """At a log row: V of Eq. A11 and its parts (:func:`lyapunov_value`,
     :func:`hydrocascade.stability.lyapunov_parts`) from the plant's true state (q, qdot,
@@ -748,7 +751,8 @@ def own_model(believed: Config) -> tuple[ArmModel, Dynamics, ModelRecord]:
     rec = ModelRecord(FNS, arm.model._address, d._address, d.qpos, d.qvel, d.actuator_length,
                       d.actuator_velocity, d.actuator_moment, d.moment_rownnz, d.moment_rowadr,
                       d.moment_colind, arm.qpos_adr, arm.dof_adr, arm.actuator_ids, arm.l_min,
-                      np.zeros(nv), np.zeros((nv, nv)), np.zeros((arm.n_cylinders, arm.n_joints)))
+                      np.zeros(nv), np.zeros((nv, nv)), np.zeros((arm.n_cylinders, arm.n_joints)),
+                      np.zeros((arm.n_joints, arm.n_joints + 1)))
     return arm, dyn, rec
 
 

@@ -63,7 +63,7 @@ import numpy as np
 
 from . import friction as fr
 from . import hydraulics as hy
-from ._jit import jit
+from ._jit import jit, jit_hot
 from .actuators import (
     A_A,
     A_B,
@@ -90,7 +90,7 @@ __all__ = ["lyapunov_parts", "model_rate", "observer_rate", "n2_matrix", "n2_alp
 
 
 # ------------------------------------------------------------------------------ kernels
-@jit
+@jit_hot
 def lyapunov_parts(H, s0, e, z, z_hat, f_h, f_hd, K_P1, K_obs, sigma0):
     """The parts of V (Eq. A11): (V_mechanical, V_observer, V_force) [J].
 
@@ -141,7 +141,7 @@ def observer_rate(z_hat, v, sigma0, F_c, F_s, v_s, z_ba, k_v):
                                                                    * v) / g
 
 
-@jit
+@jit_hot
 def n2_matrix(K_D, K_P1, Lam, K_P, K_obs, J, sigma0, sigma1, A_hat, N):
     """N_2 of Eq. A15 into the leading (2 n_j + 2 n_c) square of N, in the order of rho
     (Eq. A12): s0 (n_j), e (n_j), z~ (n_c), f~ (n_c).
@@ -176,7 +176,7 @@ def n2_matrix(K_D, K_P1, Lam, K_P, K_obs, J, sigma0, sigma1, A_hat, N):
         N[f0 + i, f0 + i] = K_P
 
 
-@jit
+@jit_hot
 def smallest_eigenvalue(A, m):
     """The smallest eigenvalue of the symmetric leading m x m block of A (cyclic Jacobi
     rotations in place: A is overwritten; accurate to about 1e-16 of A's largest entry)."""
@@ -225,7 +225,7 @@ def smallest_eigenvalue(A, m):
     return lo
 
 
-@jit
+@jit_hot
 def n2_alpha(N, nj, nc, K_obs, W):
     """alpha = lambda_min(N_2) (Eq. A22) of the matrix :func:`n2_matrix` wrote into N, with
     the z~ rows left out when K_obs <= 0; W is a work array of N's size."""
@@ -245,7 +245,7 @@ def n2_alpha(N, nj, nc, K_obs, W):
     return smallest_eigenvalue(W, m)
 
 
-@jit
+@jit_hot
 def disturbance_norm(J, sigma0, sigma1, A_tilde, z, K_obs):
     """||D|| of Eq. A16: D = [J' Sigma1 A~ z; 0; -Sigma0 K_obs^-1 A~ z; 0] (the z~ rows only
     when K_obs > 0). J (n_c, n_j); per cylinder sigma0, sigma1, A~ [1/s], z the true
@@ -265,7 +265,7 @@ def disturbance_norm(J, sigma0, sigma1, A_tilde, z, K_obs):
     return math.sqrt(d2)
 
 
-@jit
+@jit_hot
 def rho_norm(s0, e, z, z_hat, f_h, f_hd, K_obs):
     """||rho|| of Eq. A12, rho = [s0; e; z~; f~] (z~ only when K_obs > 0), in SI numbers."""
     r2 = 0.0

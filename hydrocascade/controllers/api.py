@@ -36,7 +36,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .._jit import jit
+from .._jit import jit, jit_hot
 from ..logfields import TelemetryField
 
 __all__ = ["Context", "Measurement", "Truth", "TelemetryField", "TelemetryBuffer", "Compiled",
@@ -233,7 +233,7 @@ def command_limits(cfg, cylinder_names) -> np.ndarray:
     return np.array([cylinder_sections(cfg, c)[1].command_limit for c in cylinder_names])
 
 
-@jit
+@jit_hot
 def finite_commands(u) -> bool:
     """Whether every valve command is a finite number."""
     for i in range(u.shape[0]):

@@ -113,7 +113,7 @@ def backstepping_update(t, meas, rec, u):
     w, w1, cyl, h = rec.w, rec.w1, rec.cyl, rec.h
     # the mechanical law at the measured state: f_Hd = J-bar^-T tau
     mechanical_terms(t, q, qdot, model, rec.traj, rec.gains, w, rec.H, J)
-    _solve_transposed(J, w[_W_TAU, :nj], rec.f_hd)
+    _solve_transposed(J, w[_W_TAU, :nj], rec.f_hd, model.lu)
     # the model's acceleration: H qddot = J-bar^T f_H - (C qdot + G), friction neglected
     _bias(model.fns, model.m, model.d, model.qvel, model.dadr, qdot, model.rne, rec.bias)
     for j in range(nj):
@@ -121,13 +121,13 @@ def backstepping_update(t, meas, rec, u):
         for i in range(nc):
             s += J[i, j] * hydraulic_force(p_a[i], p_b[i], cyl[i, A_A], cyl[i, A_B])
         rec.rhs[j] = s
-    _solve_transposed(rec.H, rec.rhs, rec.qdd)  # H is symmetric: H^-T = H^-1
+    _solve_transposed(rec.H, rec.rhs, rec.qdd, model.lu)  # H is symmetric: H^-T = H^-1
     # f_Hd a step h along the model's motion, and the derivative
     for j in range(nj):
         rec.q1[j] = q[j] + h * qdot[j]
         rec.qd1[j] = qdot[j] + h * rec.qdd[j]
     mechanical_terms(t + h, rec.q1, rec.qd1, model, rec.traj, rec.gains, w1, rec.H1, rec.J1)
-    _solve_transposed(rec.J1, w1[_W_TAU, :nj], rec.f_hd1)
+    _solve_transposed(rec.J1, w1[_W_TAU, :nj], rec.f_hd1, model.lu)
     for i in range(nc):
         rec.rate[i] = (rec.f_hd1[i] - rec.f_hd[i]) / h
         w[_W_FHD, i] = rec.f_hd[i]
