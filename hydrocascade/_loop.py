@@ -43,7 +43,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._jit import jit, jit_hot, kernel_arg, variant
+from ._jit import jit_hot, kernel_arg, variant
 from ._mjc import (
     F_COMVEL,
     F_RNE,

@@ -41,7 +41,7 @@ import numpy as np
 
 from . import friction as fr
 from . import hydraulics as hy
-from ._jit import jit, jit_hot
+from ._jit import jit_hot
 from .config import Config, cylinder_sections, piston_areas
 
 # columns of the per-cylinder parameter table

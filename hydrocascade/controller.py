@@ -548,7 +548,7 @@ def adapt_level(theta, ydot, js0, T, gamma, lo, hi, fric, pdep, fmode, p_a, p_b,
         f_hat[i] = theta[i] * phi + s2 * v
 
 
-@jit
+@jit_hot
 def cascade_update(t, q, qdot, p_a, p_b, rec):
     """One sample of the cascade controller (paper section 3); the valve command into
     ``rec.state.u``.

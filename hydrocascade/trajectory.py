@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import jit_hot
 from .config import Config, TrajectoryConfig
 
 
@@ -330,12 +330,12 @@ def reference_at(t, p, out):
 
 # compiled forms (plain Python without numba); the cascade controller's kernel calls
 # ``trajectory_joint1_kernel`` with ``trajectory.kernel_params()``
-_septic_k = jit(septic)
-_step_integral_k = jit(smooth_step_integral)
-_cylinder_stroke_reference = jit(_cylinder_stroke_reference)
-cylinder_joint1_kernel = jit(cylinder_joint1)
-_waypoints_at_k = jit(_waypoints_at)
-reference_at_kernel = jit(reference_at)
+_septic_k = jit_hot(septic)
+_step_integral_k = jit_hot(smooth_step_integral)
+_cylinder_stroke_reference = jit_hot(_cylinder_stroke_reference)
+cylinder_joint1_kernel = jit_hot(cylinder_joint1)
+_waypoints_at_k = jit_hot(_waypoints_at)
+reference_at_kernel = jit_hot(reference_at)
 
 
 def pin_length(a: float, b: float, phi: float) -> float:

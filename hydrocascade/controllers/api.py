@@ -40,11 +40,16 @@ from .._jit import jit, jit_hot
 from ..logfields import TelemetryField
 
 __all__ = ["Context", "Measurement", "Truth", "TelemetryField", "TelemetryBuffer", "Compiled",
-           "CompiledController", "kernel", "command_limits"]
+           "CompiledController", "kernel", "hot_kernel", "command_limits"]
 
 #: decorator for a controller kernel (numba ``njit`` with an on-disk cache; plain Python
 #: under ``NUMBA_DISABLE_JIT=1``). Any ``numba.njit`` function works as well.
 kernel = jit
+#: as :data:`kernel`, compiled without numba's reference counting: for a kernel that
+#: allocates no array (no ``np.empty``, ``copy``, array arithmetic) and returns none, which
+#: then only borrows the arrays of its records and skips two atomic operations per array
+#: it reads from them at every call; numba refuses to compile one that allocates
+hot_kernel = jit_hot
 
 
 class Measurement(NamedTuple):

@@ -50,7 +50,7 @@ from ..controller import (
 )
 from ..hydraulics import hydraulic_force
 from ..logfields import TelemetryField
-from .api import Compiled, CompiledController, kernel
+from .api import Compiled, CompiledController, hot_kernel
 
 __all__ = ["Backstepping", "BacksteppingParams", "backstepping_update"]
 
@@ -102,7 +102,7 @@ class BacksteppingRecord(NamedTuple):
     tel_rate: np.ndarray
 
 
-@kernel
+@hot_kernel
 def backstepping_update(t, meas, rec, u):
     """One sample of the backstepping controller (module docstring); commands into ``u``."""
     q, qdot, p_a, p_b = meas.q, meas.qdot, meas.p_a, meas.p_b

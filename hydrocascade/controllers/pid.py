@@ -37,7 +37,7 @@ from ..config import _p
 from ..logfields import TelemetryField
 from ..model import Dynamics
 from ..trajectory import reference_at_kernel
-from .api import Compiled, CompiledController, kernel
+from .api import Compiled, CompiledController, hot_kernel
 
 __all__ = ["JointPID", "PIDParams", "pid_update"]
 
@@ -73,7 +73,7 @@ class PIDRecord(NamedTuple):
     w: np.ndarray
 
 
-@kernel
+@hot_kernel
 def pid_update(t, meas, rec, u):
     """One sample of the PID (module docstring); valve commands into ``u``."""
     nj = meas.q.shape[0]
