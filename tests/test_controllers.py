@@ -126,6 +126,14 @@ BAD_FILES = {
         "@kernel\ndef upd(t, meas, rec, u):\n    u[0] = rec.gain\n"
         "class C(CompiledController):\n    def __init__(self, ctx):\n"
         "        self.compiled = Compiled(upd, R(np.zeros(1)))\n"),
+    "alloc_hot_kernel.py": (
+        "import numpy as np\nfrom typing import NamedTuple\n"
+        "from hydrocascade.controllers import Compiled, CompiledController, hot_kernel\n"
+        "class R(NamedTuple):\n    k: np.ndarray\n"
+        "@hot_kernel\ndef upd(t, meas, rec, u):\n    w = np.zeros(u.shape[0])\n"
+        "    u[0] = w[0]\n"
+        "class C(CompiledController):\n    def __init__(self, ctx):\n"
+        "        self.compiled = Compiled(upd, R(np.zeros(1)))\n"),
 }
 
 BAD = [
@@ -141,6 +149,9 @@ BAD = [
                                      "K_x must be > 0"]),
     ("'typo_kernel.py:C'", ["typo_kernel.py"], 2,
      ["controller 'typo_kernel.py:C'", "compiled.update does not compile", "gain"]),
+    ("'alloc_hot_kernel.py:C'", ["alloc_hot_kernel.py"], 2,
+     ["controller 'alloc_hot_kernel.py:C'", "compiled.update allocates an array",
+      "@hot_kernel", "@kernel"]),
     ("'three.py:C'", ["three.py"], 3, ["controller 'three.py:C'", "3 valve command(s)",
                                        "expected 1", "cylinder1"]),
     ("'nan.py:C'", ["nan.py"], 3, ["controller 'nan.py:C'", "non-finite valve command"]),

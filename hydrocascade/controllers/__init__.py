@@ -40,13 +40,14 @@ from .api import (
     TelemetryBuffer,
     Truth,
     command_limits,
+    hot_kernel,
     kernel,
 )
 
 __all__ = ["BUILTIN", "Context", "Measurement", "Truth", "TelemetryField", "TelemetryBuffer",
-           "Compiled", "CompiledController", "kernel", "command_limits", "LoadedController",
-           "build_controller", "load_class", "resolve_kind", "resolve_params", "describe_kind",
-           "param"]
+           "Compiled", "CompiledController", "kernel", "hot_kernel", "command_limits",
+           "LoadedController", "build_controller", "load_class", "resolve_kind",
+           "resolve_params", "describe_kind", "param"]
 
 #: the built-in controllers: name -> ``module:Class`` (docs/controllers.md)
 BUILTIN: dict[str, str] = {
@@ -304,6 +305,11 @@ def _check_compiled(ctrl, name: str, nj: int, nc: int) -> Compiled | None:
         try:
             getattr(c, what).compile(sig)
         except NumbaError as e:
+            if "NRT required but not enabled" in str(e):
+                raise ConfigError(f"controller {name}: compiled.{what} allocates an array, "
+                                  "which a kernel compiled with @hot_kernel cannot do (no "
+                                  "reference counting); decorate it with @kernel, or give "
+                                  "it its work arrays in its record") from None
             msg = str(e).strip().splitlines()
             raise ConfigError(f"controller {name}: compiled.{what} does not compile for "
                               f"(t, {'meas, rec, u' if what == 'update' else 'truth, rec'}): "
