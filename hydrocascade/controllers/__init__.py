@@ -305,7 +305,10 @@ def _check_compiled(ctrl, name: str, nj: int, nc: int) -> Compiled | None:
         try:
             getattr(c, what).compile(sig)
         except NumbaError as e:
-            if "NRT required but not enabled" in str(e):
+            # numba's two ways of saying that a function without reference counting made
+            # an array
+            if any(m in str(e) for m in ("NRT required but not enabled",
+                                         "Only accept returning of array passed into")):
                 raise ConfigError(f"controller {name}: compiled.{what} allocates an array, "
                                   "which a kernel compiled with @hot_kernel cannot do (no "
                                   "reference counting); decorate it with @kernel, or give "
