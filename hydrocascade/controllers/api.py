@@ -36,15 +36,20 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .._jit import jit
+from .._jit import jit, jit_hot
 from ..logfields import TelemetryField
 
 __all__ = ["Context", "Measurement", "Truth", "TelemetryField", "TelemetryBuffer", "Compiled",
-           "CompiledController", "kernel", "command_limits"]
+           "CompiledController", "kernel", "hot_kernel", "command_limits"]
 
 #: decorator for a controller kernel (numba ``njit`` with an on-disk cache; plain Python
 #: under ``NUMBA_DISABLE_JIT=1``). Any ``numba.njit`` function works as well.
 kernel = jit
+#: as :data:`kernel`, compiled without numba's reference counting: for a kernel that
+#: allocates no array (no ``np.empty``, ``copy``, array arithmetic) and returns none, which
+#: then only borrows the arrays of its records and skips two atomic operations per array
+#: it reads from them at every call; numba refuses to compile one that allocates
+hot_kernel = jit_hot
 
 
 class Measurement(NamedTuple):
@@ -233,7 +238,7 @@ def command_limits(cfg, cylinder_names) -> np.ndarray:
     return np.array([cylinder_sections(cfg, c)[1].command_limit for c in cylinder_names])
 
 
-@jit
+@jit_hot
 def finite_commands(u) -> bool:
     """Whether every valve command is a finite number."""
     for i in range(u.shape[0]):
