@@ -56,10 +56,9 @@ from hydrocascade.controller import cascade_update
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
-# the loop's steps compared with solve_ivp: the old default, the compensated choice of the
-# convergence study, today's default (the no-compensation choice), 125 us with 4 sub-steps,
-# the fine plateau and the fine reference (docs/timestep.md)
-STEPS = [(5e-4, 1), (5e-4, 16), (1.25e-4, 1), (1.25e-4, 4), (3.125e-5, 8), (3.90625e-6, 4)]
+# the loop's steps compared with solve_ivp (the second-order coupling, the default): today's
+# default (1 ms, 8 sub-steps), fewer sub-steps at 1 ms, and two finer steps (docs/timestep.md)
+STEPS = [(1e-3, 2), (1e-3, 4), (1e-3, 8), (5e-4, 8), (2.5e-4, 8)]
 
 
 # compiled micro-loops for the per-part costs (no Python between iterations); not cached on
