@@ -4,7 +4,9 @@
 described in :mod:`hydrocascade.sim` does, calling MuJoCo's C functions directly
 (:mod:`hydrocascade._mjc`) and the project's own kernels for every equation:
 
-* the disturbance into ``qfrc_applied``; ``mj_step1``; at a controller sample the
+* the disturbance into ``qfrc_applied``; ``mj_step1``; at a log sample, for a controller
+  with a probe, the velocities at the step's time (:func:`step_velocities`); at a
+  controller sample the
   reference (logged as q_d ...), what the sensors see (:func:`sample_state`: the joint and
   piston velocities and the chamber pressures at the step's time), then the ideal
   measurement and the controller's compiled kernel (:class:`InlineController`, any
@@ -251,16 +253,17 @@ def write_row(r, t, log, arm, plant, cmd, task, tel):
 @jit_hot
 def fill_truth(truth, arm, plant):
     """The plant's true state at this step into ``truth`` (for a controller's probe): the
-    values its log row shows (the velocities are MuJoCo's, the mean over the last step;
-    the pressures on the stroke MuJoCo reached)."""
-    qpos, qvel, qadr, vadr = arm.qpos, arm.qvel, arm.qadr, arm.vadr
+    positions and the pressures its log row shows (the pressures on the stroke MuJoCo
+    reached). The velocities are not written here: :func:`run_steps` puts the velocities
+    at the step's time there (:func:`step_velocities`) before the plant steps, the ones
+    the sensors measure at a sample, so that a probe sees the velocity its controller's
+    sample saw."""
+    qpos, qadr = arm.qpos, arm.qadr
     cyl, out = plant.cyl, plant.out
     for j in range(qadr.shape[0]):
         truth.q[j] = qpos[qadr[j]]
-        truth.qdot[j] = qvel[vadr[j]]
     for i in range(arm.y.shape[0]):
         truth.y[i] = arm.y[i]
-        truth.ydot[i] = arm.ydot[i]
         truth.p_a[i] = plant.p_a[i]
         truth.p_b[i] = plant.p_b[i]
         truth.z[i] = plant.z[i]
@@ -358,29 +361,24 @@ def joint_velocity(arm, plant, dt, out):
 
 
 @jit_hot
-def sample_state(arm, plant, dt):
-    """What the sensors measure at a controller sample, after ``mj_step1``: the driven
-    joints' velocities at the step's time into ``arm.qdot``, the pistons' into
-    ``arm.ydot_s`` and (second-order coupling) the plant's chamber pressures brought to
-    the strokes MuJoCo reached.
+def step_velocities(arm, plant, dt, qdot, ydot):
+    """The driven joints' and the pistons' velocities at the step's time t_k, after
+    ``mj_step1`` and before the plant steps, into ``qdot`` (n_j,) [rad/s or m/s] and
+    ``ydot`` (n_c,) [m/s]: what the sensors measure at a sample.
 
-    The second-order coupling measures the velocity at t_k (:func:`joint_velocity`; the
-    pistons' J-bar times it); the first-order coupling measures ``qvel`` and
-    ``actuator_velocity`` as they are (the mean over the last step).
+    The second-order coupling: the velocity at t_k (:func:`joint_velocity`) and the
+    pistons' J-bar times it. The first-order coupling: ``qvel`` and ``actuator_velocity``
+    as they are (the mean over the last step).
     """
-    qvel, vadr, qdot, ids, ydot_s = arm.qvel, arm.vadr, arm.qdot, arm.ids, arm.ydot_s
+    qvel, vadr, ids = arm.qvel, arm.vadr, arm.ids
     nj = vadr.shape[0]
     nc = ids.shape[0]
     if plant.coupling != COUPLING_SECOND or plant.qv.shape[0] == 0:
         for j in range(nj):
             qdot[j] = qvel[vadr[j]]
         for i in range(nc):
-            ydot_s[i] = arm.act_vel[ids[i]]
+            ydot[i] = arm.act_vel[ids[i]]
         return
-    y = arm.y
-    for i in range(nc):
-        y[i] = arm.act_len[ids[i]] - arm.l_min[i]
-    plant_sync(y, plant)
     qw = plant.qwork
     joint_velocity(arm, plant, dt, qw[0])
     for j in range(nj):
@@ -392,7 +390,22 @@ def sample_state(arm, plant, dt):
         acc = 0.0
         for q in range(rowadr[a], rowadr[a] + rownnz[a]):
             acc += moment[q] * qw[0, colind[q]]
-        ydot_s[i] = acc
+        ydot[i] = acc
+
+
+@jit_hot
+def sample_state(arm, plant, dt):
+    """What the sensors measure at a controller sample, after ``mj_step1``: the driven
+    joints' and the pistons' velocities at the step's time into ``arm.qdot`` and
+    ``arm.ydot_s`` (:func:`step_velocities`) and (second-order coupling) the plant's
+    chamber pressures brought to the strokes MuJoCo reached.
+    """
+    if plant.coupling == COUPLING_SECOND and plant.qv.shape[0] > 0:
+        y, ids = arm.y, arm.ids
+        for i in range(ids.shape[0]):
+            y[i] = arm.act_len[ids[i]] - arm.l_min[i]
+        plant_sync(y, plant)
+    step_velocities(arm, plant, dt, arm.qdot, arm.ydot_s)
 
 
 @jit_hot
@@ -428,6 +441,9 @@ def run_steps(k, phase, t, r, clock, arm, plant, cmd, task, update, probe, ctrl,
                 for j in range(nj):
                     arm.qfrc[vadr[j]] = arm.push[j]
             call_md(arm.fns[F_STEP1], arm.m, arm.d)
+            if ctrl is not None and k % log_every == 0:
+                if ctrl.has_probe:  # the probe's velocities: the sensors' at this step
+                    step_velocities(arm, plant, dt, ctrl.truth.qdot, ctrl.truth.ydot)
             if k % ctrl_every == 0:
                 reference_at_kernel(t, task.traj, task.ref)
                 sample_state(arm, plant, dt)

@@ -71,6 +71,8 @@ class Truth(NamedTuple):
     """The plant's true state at a log row, for a compiled controller's ``probe`` (a
     simulation-only monitor: a real controller never sees it). Per joint: ``q``, ``qdot``;
     per cylinder: ``y``, ``ydot``, ``p_a``, ``p_b``, the bristle deflection ``z`` [m],
+    (the velocities at the row's time, as ideal sensors measure them at a sample: with
+    the second-order coupling not MuJoCo's ``qvel``, the mean over the step before),
     ``f_hydraulic`` = A_a p_a - A_b p_b and ``f_friction`` [N], and the friction model's
     bristle stiffness ``sigma0`` [N/m] (extension set)."""
 
