@@ -255,28 +255,34 @@ def test_the_residual_set_on_the_paper_runs(paper_runs):
     for name in ("motion", "return"):
         ph = rep["phases"][name]
         assert ph["alpha_max"] > 0 and ph["bound_min"] is not None
-        assert ph["inside_fraction"] > 0.998
+        assert ph["inside_fraction"] == 1.0
         assert "spool_lag" in ph["failed"]  # the lag dominates the force error in motion
         assert ph["V_rose_fraction"] > 0.3
-    # wherever the set has a positive radius the error is inside it; the few samples
-    # outside are where the radius is 0: D-bar = 0 at the row's stroke velocity (MuJoCo's
-    # mean over the last step) while alpha > 0 at the sample's (the velocity at t_k), the
-    # two of opposite signs as the piston reverses (docs/stability.md, "Two velocities")
+    # the probe sees the velocity the controller's sample saw (the velocity at t_k), so
+    # alpha and D-bar describe one state: wherever the set is finite the error is inside
     cfg, res = paper_runs[True]
     h = res.history
-    ct, cs = h["/controller/state"], h["/cylinder/state"]
+    ct = h["/controller/state"]
     bound = ct["stability_residual_bound"]
     e = np.abs(h["/arm/state"]["q_error"][:, 0])
-    outside = np.flatnonzero((bound >= 0) & (e > bound))
-    assert outside.size == sum(ph["outside_samples"] for ph in rep["phases"].values())
-    assert np.all(bound[outside] == 0.0)
-    assert np.all(ct["stability_D_bar"][outside] == 0.0)
-    assert np.all(ct["stability_alpha"][outside] > 0.0)
+    assert np.count_nonzero(bound >= 0) > 1000
+    assert not np.any((bound >= 0) & (e > bound))
+    assert sum(ph["outside_samples"] for ph in rep["phases"].values()) == 0
+    # V's mechanical part is that of the measured velocity (ideal sensors, a sample at
+    # every row), not of MuJoCo's qvel, the mean over the step before
+    arm = h["/arm/state"]
+    s0 = (ct["measured_qdot"][:, 0] - arm["qdot_desired"][:, 0]) + \
+        cfg.controller.gains.Lambda * arm["q_error"][:, 0]
     dyn = Dynamics(build_model(controller_model_config(cfg)))
-    for k in outside:
-        dyn.set_state(ct["measured_q"][k], ct["measured_qdot"][k])
-        v_sample = float((dyn.jbar() @ ct["measured_qdot"][k])[0])
-        assert v_sample * cs["ydot"][k, 0] < 0.0, (k, v_sample, cs["ydot"][k, 0])
+    dyn.set_state(arm["q"][0], np.zeros(1))
+    H = float(dyn.inertia()[0, 0])  # one hinge: a constant inertia
+    e1 = arm["q_error"][:, 0]
+    np.testing.assert_allclose(ct["lyapunov_V_mechanical"],
+                               0.5 * H * s0 ** 2 + 0.5 * cfg.controller.gains.K_P1 * e1 ** 2,
+                               rtol=1e-9, atol=1e-18)
+    s0_qvel = (arm["qdot"][:, 0] - arm["qdot_desired"][:, 0]) + \
+        cfg.controller.gains.Lambda * e1
+    assert np.max(np.abs(s0_qvel - s0)) > 0  # the two velocities do differ
     for name in ("hold", "rest"):
         ph = rep["phases"][name]
         assert ph["alpha_zero_fraction"] == 1.0 and ph["inside"]  # no finite set at rest
