@@ -97,8 +97,8 @@ class ArmRecord(NamedTuple):
     """The plant's MuJoCo model (struct addresses, :mod:`hydrocascade._mjc`), views of its
     MjData, the indices of the driven joints and cylinders, the strokes y, dy/dt [m,
     m/s] the loop reads each step, and the disturbance: ``qfrc`` (MjData's
-    ``qfrc_applied``) gets ``push`` [N m or N per joint] for push_t0 <= t < push_t1 [s]
-    (plus, with the second-order coupling, the correction of the velocity-dependent forces:
+    ``qfrc_applied``) gets ``push`` [N m or N per joint] over push_t0 <= t < push_t1 [s],
+    as its mean over each step (:func:`push_weight`) (plus, with the second-order coupling, the correction of the velocity-dependent forces:
     :func:`arm_mobility`). For the second-order coupling: the cylinders' moment arms
     (MuJoCo's sparse ``actuator_moment``), ``qdot`` and ``ydot_s``: the driven joints' and
     the pistons' velocities at the step's time [rad/s, m/s], what the sensors measure at a
@@ -190,6 +190,25 @@ class LogRecord(NamedTuple):
 def no_probe(t, truth, rec):
     """The probe of a controller without one (does nothing)."""
     return
+
+
+@jit_hot
+def push_weight(t, dt, t0, t1):
+    """The share (0 ... 1) of the step [t, t + dt) [s] that the disturbance's window
+    [t0, t1) [s] covers: the push is applied as its mean over the step, so a window whose
+    edges fall inside steps gives the arm the impulse it carries (push (t1 - t0)) at any
+    dt. Shares within 1e-9 of 0 or 1 are 0 or 1: an edge on the step grid, up to the
+    rounding of the loop's clock t = t0 + k dt, is on it."""
+    lo = max(t, t0)
+    hi = min(t + dt, t1)
+    if hi <= lo:
+        return 0.0
+    w = (hi - lo) / dt
+    if w > 1.0 - 1e-9:
+        return 1.0
+    if w < 1e-9:
+        return 0.0
+    return w
 
 
 @jit_hot
@@ -434,12 +453,12 @@ def run_steps(k, phase, t, r, clock, arm, plant, cmd, task, update, probe, ctrl,
         if phase == PH_STEP1:
             if k >= n_steps:
                 return DONE, k, phase, r, t
-            on = arm.push_t0 <= t < arm.push_t1
+            w_push = push_weight(t, dt, arm.push_t0, arm.push_t1)
             for v in range(arm.qfrc.shape[0]):  # the disturbance (zero without one)
                 arm.qfrc[v] = 0.0
-            if on:
+            if w_push > 0.0:
                 for j in range(nj):
-                    arm.qfrc[vadr[j]] = arm.push[j]
+                    arm.qfrc[vadr[j]] = w_push * arm.push[j]
             call_md(arm.fns[F_STEP1], arm.m, arm.d)
             if ctrl is not None and k % log_every == 0:
                 if ctrl.has_probe:  # the probe's velocities: the sensors' at this step

@@ -322,7 +322,9 @@ class DisturbanceConfig:
     arm; none by default)."""
 
     joint_force: list = _p([], "N m", "generalised force on each joint (N m on a hinge, N on "
-                           "a slide), applied for t_start <= t < t_end; []: none")
+                           "a slide), applied for t_start <= t < t_end (as its mean over "
+                           "each MuJoCo step, so that edges inside a step keep the push's "
+                           "impulse); []: none")
     t_start: float = _p(0.0, "s", "when the force starts", ge=0.0)
     t_end: float = _p(0.0, "s", "when it ends (t_end > t_start)", ge=0.0)
 

@@ -134,3 +134,45 @@ def test_second_order_step_of_a_plant_at_rest_applies_its_force(nsub):
         plant_commit(act.record)
     assert act.z[0] == 2e-5
     assert act.p_a[0] == pytest.approx(25e5, rel=1e-12)
+
+
+def test_push_weight_is_the_share_of_the_step_the_window_covers():
+    from hydrocascade._loop import push_weight
+
+    dt = 1e-3
+    assert push_weight(8.0, dt, 8.0, 8.3) == 1.0
+    assert push_weight(7.999, dt, 8.0, 8.3) == 0.0  # the step before the window
+    assert push_weight(8.299, dt, 8.0, 8.3) == 1.0 and push_weight(8.3, dt, 8.0, 8.3) == 0.0
+    assert push_weight(8.0, dt, 8.0004, 8.3) == pytest.approx(0.6, rel=1e-9)
+    assert push_weight(8.3, dt, 8.0, 8.3004) == pytest.approx(0.4, rel=1e-9)
+    assert push_weight(8.0, dt, 8.0002, 8.0005) == pytest.approx(0.3, rel=1e-9)
+    # the loop's clock rounds: an edge on the step grid up to that is on it
+    assert push_weight(8000 * dt, dt, 8.0, 8.3) == 1.0
+    assert push_weight(8.0 - 1e-15, dt, 8.0, 8.3) == 1.0
+
+
+def _pushed(dt, nsub, t0, t1):
+    cfg = load_config(None, ["simulation.duration=8.7", "disturbance.joint_force=[20.0]",
+                             f"disturbance.t_start={t0}", f"disturbance.t_end={t1}",
+                             f"simulation.timestep={dt}",
+                             f"simulation.hydraulic_substeps={nsub}"])
+    h = Simulation(cfg).run(keep_history=True).history
+    return h["time"], h["/arm/state"]["q"][:, 0]
+
+
+def test_a_push_whose_edges_fall_inside_steps_is_as_accurate_as_one_on_the_grid():
+    """A 20 N m push in the hold, 0.3 s long: at the default 1 ms step against a 125 us
+    reference, a window from 8.0004 to 8.3004 s (both edges inside 1 ms steps) is tracked
+    as closely as one from 8.0 to 8.3 s (the push applied as its mean over each step; held
+    for whole steps, the window's edges moved by up to a step and the error grew by a
+    third)."""
+    err = {}
+    for t0, t1 in ((8.0, 8.3), (8.0004, 8.3004)):
+        t_ref, q_ref = _pushed(1.25e-4, 8, t0, t1)
+        t, q = _pushed(1e-3, 8, t0, t1)
+        idx = np.searchsorted(np.round(t_ref, 9), np.round(t, 9))
+        assert np.allclose(t_ref[idx], t, atol=1e-9, rtol=0)
+        later = t >= 7.9
+        err[t0] = float(np.max(np.abs(q[later] - q_ref[idx][later])))
+        assert np.ptp(q_ref[t_ref >= 7.9]) > 1e-3  # the push moves the arm (1.7 mrad)
+    assert err[8.0004] < 1.1 * err[8.0], err
