@@ -99,8 +99,9 @@ class ArmRecord(NamedTuple):
     m/s] the loop reads each step, and the disturbance: ``qfrc`` (MjData's
     ``qfrc_applied``) gets ``push`` [N m or N per joint] over push_t0 <= t < push_t1 [s],
     as its mean over each step (:func:`push_weight`) (plus, with the second-order
-    coupling, the correction of the velocity-dependent forces: :func:`arm_mobility`). For the second-order coupling: the cylinders' moment arms
-    (MuJoCo's sparse ``actuator_moment``), ``qdot`` and ``ydot_s``: the driven joints' and
+    coupling, the correction of the velocity-dependent forces: :func:`arm_mobility`).
+    For the second-order coupling: the cylinders' moment arms (MuJoCo's sparse
+    ``actuator_moment``), ``qdot`` and ``ydot_s``: the driven joints' and
     the pistons' velocities at the step's time [rad/s, m/s], what the sensors measure at a
     controller sample (:func:`sample_state`), and MuJoCo's bias and constraint generalised
     forces."""
