@@ -203,13 +203,19 @@ if HAVE_NUMBA:
     _skip_blas_probe()
 
 
+def _compile(fn, **options):
+    """``fn`` compiled in nopython mode with an on-disk cache and the package's options
+    (identity without numba)."""
+    if not HAVE_NUMBA:
+        return fn
+    return _njit(cache=True, nogil=True, fastmath=False, **options)(fn)
+
+
 def jit(fn):
     """Compile ``fn`` in nopython mode with an on-disk cache (identity without numba), with
     numba's reference counting (stated, so that a call from a :func:`jit_hot` kernel, which
     would otherwise pass its own setting on, still compiles it with it)."""
-    if not HAVE_NUMBA:
-        return fn
-    return _njit(cache=True, nogil=True, fastmath=False, _nrt=True)(fn)
+    return _compile(fn, _nrt=True)
 
 
 def jit_hot(fn):
@@ -218,18 +224,14 @@ def jit_hot(fn):
     arrays of the records it is given (its caller holds them), so counting their
     references is pure cost: every record it unpacks would otherwise increment and
     decrement the count of each of its arrays, an atomic operation each, at every call."""
-    if not HAVE_NUMBA:
-        return fn
-    return _njit(cache=True, nogil=True, fastmath=False, _nrt=False)(fn)
+    return _compile(fn, _nrt=False)
 
 
 def jit_inline(fn):
     """As :func:`jit`, and inlined into its callers by numba (its body, not a call): for a
     kernel that takes a large record, whose every array would otherwise be passed (and
     reference-counted) at each call."""
-    if not HAVE_NUMBA:
-        return fn
-    return _njit(cache=True, nogil=True, fastmath=False, inline="always")(fn)
+    return _compile(fn, inline="always")
 
 
 # ------------------------------------------------------------- kernels as arguments

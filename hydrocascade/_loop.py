@@ -4,11 +4,11 @@
 described in :mod:`hydrocascade.sim` does, calling MuJoCo's C functions directly
 (:mod:`hydrocascade._mjc`) and the project's own kernels for every equation:
 
-* the disturbance into ``qfrc_applied``; ``mj_step1``; at a log sample, for a controller
-  with a probe, the velocities at the step's time (:func:`step_velocities`); at a
-  controller sample the
-  reference (logged as q_d ...), what the sensors see (:func:`sample_state`: the joint and
-  piston velocities and the chamber pressures at the step's time), then the ideal
+* the disturbance into ``qfrc_applied``; ``mj_step1``; at a log sample between controller
+  samples, for a controller with a probe, the velocities at the step's time
+  (:func:`step_velocities`); at a controller sample the reference (logged as q_d ...),
+  what the sensors see (:func:`sample_state`: the joint and piston velocities and the
+  chamber pressures at the step's time), then the ideal
   measurement and the controller's compiled kernel (:class:`InlineController`, any
   controller with a compiled form: the cascade among them), or, for a controller without
   one or a sensor model, a return to Python, which computes the command and resumes;
@@ -103,8 +103,8 @@ class ArmRecord(NamedTuple):
     For the second-order coupling: the cylinders' moment arms (MuJoCo's sparse
     ``actuator_moment``), ``qdot`` and ``ydot_s``: the driven joints' and
     the pistons' velocities at the step's time [rad/s, m/s], what the sensors measure at a
-    controller sample (:func:`sample_state`), and MuJoCo's bias and constraint generalised
-    forces."""
+    controller sample (:func:`sample_state`; at a log row between samples, for a probe,
+    :func:`step_velocities`), and MuJoCo's bias and constraint generalised forces."""
 
     fns: np.ndarray
     m: int
@@ -274,16 +274,18 @@ def write_row(r, t, log, arm, plant, cmd, task, tel):
 def fill_truth(truth, arm, plant):
     """The plant's true state at this step into ``truth`` (for a controller's probe): the
     positions and the pressures its log row shows (the pressures on the stroke MuJoCo
-    reached). The velocities are not written here: :func:`run_steps` puts the velocities
-    at the step's time there (:func:`step_velocities`) before the plant steps, the ones
-    the sensors measure at a sample, so that a probe sees the velocity its controller's
-    sample saw."""
+    reached), and the velocities at the step's time that ``arm.qdot`` and ``arm.ydot_s``
+    hold (:func:`step_velocities`, evaluated before the plant stepped: at a sample by
+    :func:`sample_state`), the ones the sensors measure, so that a probe sees the
+    velocity its controller's sample saw."""
     qpos, qadr = arm.qpos, arm.qadr
     cyl, out = plant.cyl, plant.out
     for j in range(qadr.shape[0]):
         truth.q[j] = qpos[qadr[j]]
+        truth.qdot[j] = arm.qdot[j]
     for i in range(arm.y.shape[0]):
         truth.y[i] = arm.y[i]
+        truth.ydot[i] = arm.ydot_s[i]
         truth.p_a[i] = plant.p_a[i]
         truth.p_b[i] = plant.p_b[i]
         truth.z[i] = plant.z[i]
@@ -461,9 +463,9 @@ def run_steps(k, phase, t, r, clock, arm, plant, cmd, task, update, probe, ctrl,
                 for j in range(nj):
                     arm.qfrc[vadr[j]] = w_push * arm.push[j]
             call_md(arm.fns[F_STEP1], arm.m, arm.d)
-            if ctrl is not None and k % log_every == 0:
-                if ctrl.has_probe:  # the probe's velocities: the sensors' at this step
-                    step_velocities(arm, plant, dt, ctrl.truth.qdot, ctrl.truth.ydot)
+            if k % ctrl_every != 0 and k % log_every == 0 and ctrl is not None:
+                if ctrl.has_probe:  # a row between samples: the probe's velocities
+                    step_velocities(arm, plant, dt, arm.qdot, arm.ydot_s)
             if k % ctrl_every == 0:
                 reference_at_kernel(t, task.traj, task.ref)
                 sample_state(arm, plant, dt)

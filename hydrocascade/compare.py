@@ -135,6 +135,16 @@ def _entries(kind: str, names, known: dict) -> list[Entry]:
     return out
 
 
+def _chosen(kind: str, names, raw: dict, source: str, known: dict) -> list[Entry]:
+    """The ``kind`` entries of a comparison: the ones named on the command line, else the
+    spec's ``[[kind]]`` tables, else every known one."""
+    if names is not None:
+        return _entries(kind, names, known)
+    if kind in raw:
+        return _spec_entries(kind, raw[kind], source)
+    return _entries(kind, list(known), known)
+
+
 def _spec_entries(kind: str, raw, source: str) -> list[Entry]:
     if not isinstance(raw, list):
         raise ConfigError(f"{source}: [[{kind}]] must be tables")
@@ -210,18 +220,8 @@ def load_comparison(spec: str | Path | None = None, *, controllers: list[str] | 
         base = load_config(cfg_path, over)
     except ConfigError as e:
         raise ConfigError(f"[base]: {e}") from None
-    if controllers is not None:
-        ctl = _entries("controller", controllers, CONTROLLERS)
-    elif "controller" in raw:
-        ctl = _spec_entries("controller", raw["controller"], source)
-    else:
-        ctl = _entries("controller", list(CONTROLLERS), CONTROLLERS)
-    if conditions is not None:
-        cond = _entries("condition", conditions, CONDITIONS)
-    elif "condition" in raw:
-        cond = _spec_entries("condition", raw["condition"], source)
-    else:
-        cond = _entries("condition", list(CONDITIONS), CONDITIONS)
+    ctl = _chosen("controller", controllers, raw, source, CONTROLLERS)
+    cond = _chosen("condition", conditions, raw, source, CONDITIONS)
     if not ctl or not cond:
         raise ConfigError("a comparison needs at least one controller and one condition")
     for c in cond:

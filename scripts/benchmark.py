@@ -188,26 +188,14 @@ def parts(cfg, repeats: int) -> dict:
     import numpy as np
 
     from hydrocascade._mjc import FNS
+    from hydrocascade.recorders.base import BlockList
     from hydrocascade.recorders.mcap_log import McapRecorder
     from hydrocascade.recorders.rerun_log import RerunRecorder
     from hydrocascade.sim import Simulation
 
     # a run to 1 s, kept: the states and the log blocks the parts see
-    class Keep:
-        def __init__(self):
-            self.blocks = []
-
-        def open(self, info):
-            pass
-
-        def write(self, b):
-            self.blocks.append(b.copy())
-
-        def close(self, *a):
-            pass
-
     sim = Simulation(cfg)
-    keep = Keep()
+    keep = BlockList()
     res = sim.run([keep], pipeline=False)
     info = sim.run_info()
     n = 20000
@@ -886,20 +874,15 @@ def figures_table(res: dict) -> str:
                   "cache, both logs), median [min-max] of the repeats:", "",
                   "| command | wall (s) | CPU of the process (s) | x bare (a) |",
                   "|---|---:|---:|---:|"]
-        for k, label in (("startup", "`--duration 0.1` (start-up)"),
-                         ("paper_24s", "the 24 s experiment"),
-                         ("long", f"`--duration {w['long_s']:g}`")):
-            x = w[k]
-            lines.append(f"| {label} | {x['wall_s']:.2f} [{x['wall_min_s']:.2f}-"
-                         f"{x['wall_max_s']:.2f}] | {x['cpu_s']:.2f} | "
-                         f"{x['wall_s'] / c['a']['wall_s']:.2f} |")
-        if "against" in w:
-            v = w["against"]
-            for k, label in (("startup", "`--duration 0.1`, before"),
-                             ("paper_24s", "the 24 s experiment, before"),
-                             ("long", f"`--duration {w['long_s']:g}`, before")):
+        trees = [(w, "")] + ([(w["against"], ", before")] if "against" in w else [])
+        for v, suffix in trees:
+            for k, label in (("startup", "`--duration 0.1`"),
+                             ("paper_24s", "the 24 s experiment"),
+                             ("long", f"`--duration {w['long_s']:g}`")):
+                if k == "startup" and not suffix:
+                    label += " (start-up)"
                 x = v[k]
-                lines.append(f"| {label} | {x['wall_s']:.2f} [{x['wall_min_s']:.2f}-"
+                lines.append(f"| {label}{suffix} | {x['wall_s']:.2f} [{x['wall_min_s']:.2f}-"
                              f"{x['wall_max_s']:.2f}] | {x['cpu_s']:.2f} | "
                              f"{x['wall_s'] / c['a']['wall_s']:.2f} |")
         mg = w["marginal_s_per_sim_s"]

@@ -125,23 +125,11 @@ def mcap_steps(overrides: list[str], repeats: int, duration: float = 6.0) -> dic
     from hydrocascade.config import load_config
     from hydrocascade.recorders import foxglove_scene as fs
     from hydrocascade.recorders import mcap_log as ml
+    from hydrocascade.recorders.base import BlockList
     from hydrocascade.sim import Simulation
 
-    class Keep:
-        def __init__(self):
-            self.blocks = []
-
-        def open(self, info):
-            pass
-
-        def write(self, b):
-            self.blocks.append(b.copy())
-
-        def close(self, *a):
-            pass
-
     sim = Simulation(load_config(None, [*overrides, f"simulation.duration={duration}"]))
-    keep = Keep()
+    keep = BlockList()
     res = sim.run([keep])
     info = sim.run_info()
     acc: dict = {}

@@ -23,20 +23,7 @@ from mcap.decoder import DecoderFactory
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
-# the state channels as docs/logs.md lists them, written out independently of the code
-CONTRACT = {
-    "/arm/state": ["q", "qdot", "q_desired", "qdot_desired", "qddot_desired", "q_error",
-                   "qdot_error", "s0"],
-    "/cylinder/state": ["y", "ydot", "p_a", "p_b", "f_hydraulic", "f_friction", "z",
-                        "valve_command", "spool", "opening"],
-    "/controller/state": ["f_hydraulic_desired", "f_friction_estimate", "z_estimate",
-                          "lyapunov_V", "lyapunov_V_mechanical", "lyapunov_V_observer",
-                          "lyapunov_V_force", "lyapunov_V_mechanical_scaled",
-                          "lyapunov_V_observer_scaled", "lyapunov_V_force_scaled",
-                          "lyapunov_V_rate", "stability_alpha", "stability_D_bar",
-                          "stability_rho_norm", "stability_residual_bound", "measured_q",
-                          "measured_qdot", "measured_p_a", "measured_p_b"],
-}
+CONTRACT = synth.CONTRACT
 SCALARS = {"lyapunov_V", "lyapunov_V_mechanical", "lyapunov_V_observer", "lyapunov_V_force",
            "lyapunov_V_mechanical_scaled", "lyapunov_V_observer_scaled",
            "lyapunov_V_force_scaled", "lyapunov_V_rate", "stability_alpha", "stability_D_bar",

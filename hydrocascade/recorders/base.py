@@ -149,6 +149,24 @@ class Recorder(Protocol):
     def close(self, status: str, reason: str | None = None) -> None: ...
 
 
+class BlockList:
+    """A recorder that keeps a copy of every block in ``blocks`` (the simulation reuses
+    its buffers): a run's log in memory, to hand to other recorders afterwards (the
+    benchmarks time each recorder on the same blocks)."""
+
+    def __init__(self):
+        self.blocks: list[LogBlock] = []
+
+    def open(self, info: RunInfo) -> None:
+        pass
+
+    def write(self, block: LogBlock) -> None:
+        self.blocks.append(block.copy())
+
+    def close(self, status: str, reason: str | None = None) -> None:
+        pass
+
+
 if __name__ == "__main__":  # the tables of docs/logs.md
     for _topic in TOPICS:
         print(f"`{_topic}`:\n\n{field_table_markdown(_topic)}")
