@@ -324,6 +324,17 @@ def is_compiled_kernel(fn) -> bool:
     return hasattr(fn, "py_func") and hasattr(fn, "compile")
 
 
+def specialised(fn, args: tuple):
+    """``fn`` compiled for the types of ``args`` (loaded from the cache, or compiled, as a
+    call would), as a function to call with arguments of those same types: numba's entry
+    point of that compilation. A call through the dispatcher types every argument anew
+    (for the loop's records, some hundred arrays: about 60 us a call, measured), the entry
+    point only unboxes them. Without numba (or for a plain function): ``fn``."""
+    if not is_compiled_kernel(fn) or not jit_enabled():
+        return fn
+    return fn.compile(tuple(fn.typeof_pyval(a) for a in args))
+
+
 def variant(fn, tag: str, stamp: bytes = b""):
     """A separately cached compilation of the kernel ``fn`` (a function of this package):
     the same code under the name ``<name>__<tag>``, with its own cache index whose stamp

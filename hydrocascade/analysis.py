@@ -29,9 +29,11 @@ configuration, ``gains.*``); :class:`HistoryRecorder` keeps just the fields they
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
+from ._jit import jit, jit_inline
 from .recorders.base import LogBlock
 
 STEADY_WINDOW = 1.0  # s at the end of each hold
@@ -63,8 +65,132 @@ SUMMARY_UNITS = {
 }
 
 
+class MetricSums(NamedTuple):
+    """The running sums, extrema and counts of :class:`MetricsAccumulator` (what
+    :func:`accumulate_block` adds each block to). SI units; ``n_j`` joints, ``n_c``
+    cylinders, ``n_p`` phases.
+
+    ``n`` (int64[1]) rows so far; ``sq``, ``maxabs`` (n_j,) the sum of e^2 and the max |e|
+    of the joint error e = q - q_d [rad^2, rad]; ``phase_t`` (n_p, 2) each phase's window
+    [t0, t1) [s] and ``ph_n`` (n_p,), ``ph_sq``, ``ph_max`` (n_p, n_j) the same per phase;
+    ``p_max``, ``p_min`` (2, n_c) the extreme chamber pressures (rows p_a, p_b) [Pa];
+    ``sat`` (n_c,) rows with |u| >= ``u_max`` - 1e-12 (``u_max`` (1,) [V]), ``dwell`` rows
+    with the valve closed (opening 0); ``ff_sq``, ``ff_max`` (n_c,) the sum of squares and
+    the max of |f_f hat - f_f| [N^2, N]; ``qd_min``, ``qd_max`` (n_j,) the reference's range
+    [rad]; ``V_max`` (1,) the largest V [J] (0 before any).
+    """
+
+    n: np.ndarray
+    sq: np.ndarray
+    maxabs: np.ndarray
+    phase_t: np.ndarray
+    ph_n: np.ndarray
+    ph_sq: np.ndarray
+    ph_max: np.ndarray
+    p_max: np.ndarray
+    p_min: np.ndarray
+    u_max: np.ndarray
+    sat: np.ndarray
+    dwell: np.ndarray
+    ff_sq: np.ndarray
+    ff_max: np.ndarray
+    qd_min: np.ndarray
+    qd_max: np.ndarray
+    V_max: np.ndarray
+
+
+class BlockColumns(NamedTuple):
+    """The columns of a block the metrics read (rows k): ``time_ns`` (k,) [ns]; ``e``,
+    ``qd`` (k, n_j) [rad] (``qd`` with 0 rows: not logged); ``p_a``, ``p_b``, ``u``,
+    ``opening`` (k, n_c) [Pa, V, m]; ``ff_hat``, ``ff`` (k, n_c) [N] and ``V`` (k,) [J]
+    (0 rows: the controller does not log them)."""
+
+    time_ns: np.ndarray
+    e: np.ndarray
+    qd: np.ndarray
+    p_a: np.ndarray
+    p_b: np.ndarray
+    u: np.ndarray
+    opening: np.ndarray
+    ff_hat: np.ndarray
+    ff: np.ndarray
+    V: np.ndarray
+
+
+@jit_inline
+def _raise_max(m, i, a):
+    """m[i] = max(m[i], a), a NaN kept (as numpy's maximum keeps it)."""
+    if a > m[i] or a != a:
+        m[i] = a
+
+
+@jit_inline
+def _lower_min(m, i, a):
+    """m[i] = min(m[i], a), a NaN kept."""
+    if a < m[i] or a != a:
+        m[i] = a
+
+
+@jit
+def accumulate_block(b, s):
+    """Add the rows of block ``b`` (:class:`BlockColumns`) to the sums ``s``
+    (:class:`MetricSums`), row by row in the order of the run: the sums do not depend on
+    how the run is cut into blocks (the metrics of a log equal the run's own, bit for bit,
+    whatever the block size). A row at t = time_ns 1e-9 [s] belongs to phase p when
+    t0 <= t < t1."""
+    k = b.time_ns.shape[0]
+    nj = b.e.shape[1]
+    nc = b.p_a.shape[1]
+    n_ph = s.phase_t.shape[0]
+    has_qd = b.qd.shape[0] > 0
+    has_ff = b.ff_hat.shape[0] > 0
+    has_V = b.V.shape[0] > 0
+    lim = s.u_max[0] - 1e-12
+    for r in range(k):
+        t = b.time_ns[r] * 1e-9
+        for j in range(nj):
+            e = b.e[r, j]
+            s.sq[j] += e * e
+            _raise_max(s.maxabs, j, abs(e))
+            if has_qd:
+                _lower_min(s.qd_min, j, b.qd[r, j])
+                _raise_max(s.qd_max, j, b.qd[r, j])
+        for p in range(n_ph):
+            if s.phase_t[p, 0] <= t < s.phase_t[p, 1]:
+                s.ph_n[p] += 1.0
+                for j in range(nj):
+                    e = b.e[r, j]
+                    s.ph_sq[p, j] += e * e
+                    _raise_max(s.ph_max[p], j, abs(e))
+        for i in range(nc):
+            _raise_max(s.p_max[0], i, b.p_a[r, i])
+            _raise_max(s.p_max[1], i, b.p_b[r, i])
+            _lower_min(s.p_min[0], i, b.p_a[r, i])
+            _lower_min(s.p_min[1], i, b.p_b[r, i])
+            if abs(b.u[r, i]) >= lim:
+                s.sat[i] += 1.0
+            if b.opening[r, i] == 0.0:
+                s.dwell[i] += 1.0
+            if has_ff:
+                de = b.ff_hat[r, i] - b.ff[r, i]
+                s.ff_sq[i] += de * de
+                _raise_max(s.ff_max, i, abs(de))
+        if has_V:
+            _raise_max(s.V_max, 0, b.V[r])
+    s.n[0] += k
+
+
+def _rows2(a: np.ndarray | None, k: int, n: int) -> np.ndarray:
+    """A field as (k, n) float64 (a scalar field (k,) as (k, 1)); None: (0, n)."""
+    if a is None:
+        return np.zeros((0, n))
+    a = np.asarray(a, dtype=float)
+    return a.reshape(k, -1) if a.ndim == 1 else a
+
+
 class MetricsAccumulator:
-    """Streaming metrics over the blocks of one run."""
+    """Streaming metrics over the blocks of one run (the sums and extrema compiled,
+    :func:`accumulate_block`; the trailing windows of the steady state and of V here)."""
 
     def __init__(self, phases: list[tuple[str, float, float]], joint_names: list[str],
                  cylinder_names: list[str], command_limit: float, duration: float | None = None):
@@ -73,86 +199,71 @@ class MetricsAccumulator:
         self.cyls = list(cylinder_names)
         self.u_max = command_limit
         self.duration = duration
-        nj, nc = len(self.joints), len(self.cyls)
-        self.n = 0
-        self.sq = np.zeros(nj)
-        self.maxabs = np.zeros(nj)
-        self.ph_n = np.zeros(len(phases))
-        self.ph_sq = np.zeros((len(phases), nj))
-        self.ph_max = np.zeros((len(phases), nj))
+        nj, nc, n_ph = len(self.joints), len(self.cyls), len(phases)
+        self.sums = MetricSums(
+            n=np.zeros(1, dtype=np.int64), sq=np.zeros(nj), maxabs=np.zeros(nj),
+            phase_t=np.array([[t0, t1] for _, t0, t1 in phases], dtype=float).reshape(n_ph, 2),
+            ph_n=np.zeros(n_ph), ph_sq=np.zeros((n_ph, nj)), ph_max=np.zeros((n_ph, nj)),
+            p_max=np.full((2, nc), -np.inf), p_min=np.full((2, nc), np.inf),
+            u_max=np.array([float(command_limit)]), sat=np.zeros(nc), dwell=np.zeros(nc),
+            ff_sq=np.zeros(nc), ff_max=np.zeros(nc), qd_min=np.full(nj, np.inf),
+            qd_max=np.full(nj, -np.inf), V_max=np.zeros(1))
         # steady state: a trailing window per hold, kept as (t, e) rows of the last second
         self._tail: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {
             name: [] for name, *_ in phases if name in ("hold", "rest")}
-        self.p_max = np.full((2, nc), -np.inf)
-        self.p_min = np.full((2, nc), np.inf)
-        self.sat = np.zeros(nc)
-        self.dwell = np.zeros(nc)
+        self._tail_phases = [(name, t0, t1) for name, t0, t1 in phases if name in self._tail]
         self.has_ff = False
-        self.ff_sq = np.zeros(nc)
-        self.ff_max = np.zeros(nc)
-        self.V_max = 0.0
         self.V_last = 0.0
         self._V_tail: list[tuple[np.ndarray, np.ndarray]] = []
-        self.qd_min = np.full(nj, np.inf)
-        self.qd_max = np.full(nj, -np.inf)
         self.dt = None
         self.t_last = 0.0
+
+    @property
+    def n(self) -> int:
+        return int(self.sums.n[0])
 
     def update(self, block: LogBlock) -> None:
         k = len(block)
         if k == 0:
             return
-        t = block.time_ns * 1e-9
-        if self.dt is None:
-            self.dt = float(t[1] - t[0]) if k > 1 else 0.0
-        elif k > 1 and self.dt == 0.0:
-            self.dt = float(t[1] - t[0])
-        e = block.topics["/arm/state"]["q_error"]
-        qd = block.topics["/arm/state"].get("q_desired")
-        if qd is not None:
-            np.minimum(self.qd_min, qd.min(axis=0), out=self.qd_min)
-            np.maximum(self.qd_max, qd.max(axis=0), out=self.qd_max)
-        self.n += k
-        self.sq += np.sum(e * e, axis=0)
-        np.maximum(self.maxabs, np.max(np.abs(e), axis=0), out=self.maxabs)
-        # a block inside a phase takes all of its rows, one outside none: only a block
-        # across a phase's edge needs the row by row selection (the same rows either way)
-        t_lo, t_hi = t.min(), t.max()
-        for i, (name, t0, t1) in enumerate(self.phases):
+        tns = block.time_ns
+        if self.dt is None or (k > 1 and self.dt == 0.0):
+            self.dt = float(tns[1] * 1e-9 - tns[0] * 1e-9) if k > 1 else 0.0
+        arm = block.topics["/arm/state"]
+        cyl = block.topics["/cylinder/state"]
+        ctl = block.topics.get("/controller/state", {})
+        nj, nc = len(self.joints), len(self.cyls)
+        e = _rows2(arm["q_error"], k, nj)
+        ff_hat = ctl.get("f_friction_estimate")
+        V = ctl.get("lyapunov_V")
+        if ff_hat is not None:  # a controller that estimates friction
+            self.has_ff = True
+        accumulate_block(BlockColumns(
+            time_ns=np.asarray(tns, dtype=np.int64), e=e, qd=_rows2(arm.get("q_desired"), k, nj)
+            if "q_desired" in arm else np.zeros((0, nj)),
+            p_a=_rows2(cyl["p_a"], k, nc), p_b=_rows2(cyl["p_b"], k, nc),
+            u=_rows2(cyl["valve_command"], k, nc), opening=_rows2(cyl["opening"], k, nc),
+            ff_hat=_rows2(ff_hat, k, nc), ff=_rows2(cyl["f_friction"] if ff_hat is not None
+                                                    else None, k, nc),
+            V=np.zeros(0) if V is None else np.asarray(V, dtype=float)), self.sums)
+        t_lo, t_hi = tns[0] * 1e-9, tns[-1] * 1e-9
+        t = None
+        for name, t0, t1 in self._tail_phases:
             if t_hi < t0 or t_lo >= t1:
                 continue
-            if t_lo >= t0 and t_hi < t1:
-                ts, es = t, e
-            else:
-                sel = (t >= t0) & (t < t1)
-                if not np.any(sel):
-                    continue
-                ts, es = t[sel], e[sel]
-            self.ph_n[i] += es.shape[0]
-            self.ph_sq[i] += np.sum(es * es, axis=0)
-            np.maximum(self.ph_max[i], np.max(np.abs(es), axis=0), out=self.ph_max[i])
-            if name in self._tail:
-                self._tail[name].append((ts, es.copy()))
-                self._trim(self._tail[name], min(t1, ts[-1]))
-        cyl = block.topics["/cylinder/state"]
-        for j, f in enumerate(("p_a", "p_b")):
-            np.maximum(self.p_max[j], cyl[f].max(axis=0), out=self.p_max[j])
-            np.minimum(self.p_min[j], cyl[f].min(axis=0), out=self.p_min[j])
-        self.sat += np.sum(np.abs(cyl["valve_command"]) >= self.u_max - 1e-12, axis=0)
-        self.dwell += np.sum(cyl["opening"] == 0.0, axis=0)
-        ctl = block.topics.get("/controller/state", {})
-        if "f_friction_estimate" in ctl:  # a controller that estimates friction
-            self.has_ff = True
-            de = ctl["f_friction_estimate"] - cyl["f_friction"]
-            self.ff_sq += np.sum(de * de, axis=0)
-            np.maximum(self.ff_max, np.max(np.abs(de), axis=0), out=self.ff_max)
-        if "lyapunov_V" in ctl:  # a controller that reports the Lyapunov function
-            V = ctl["lyapunov_V"]
-            self.V_max = max(self.V_max, float(np.max(V)))
+            if t is None:
+                t = tns * 1e-9
+            sel = (t >= t0) & (t < t1)
+            if not np.any(sel):
+                continue
+            ts = t[sel]
+            self._tail[name].append((ts, e[sel]))  # boolean indexing copies
+            self._trim(self._tail[name], min(t1, ts[-1]))
+        if V is not None:  # a controller that reports the Lyapunov function
             self.V_last = float(V[-1])
-            self._V_tail.append((t, V.copy()))
-            self._trim(self._V_tail, float(t[-1]))
-        self.t_last = float(t[-1])
+            self._V_tail.append((tns * 1e-9 if t is None else t, np.array(V, dtype=float)))
+            self._trim(self._V_tail, float(t_hi))
+        self.t_last = float(t_hi)
 
     @staticmethod
     def _trim(rows: list, t_end: float) -> None:
@@ -162,17 +273,18 @@ class MetricsAccumulator:
     def result(self) -> dict:
         """The metrics as a JSON-ready nested dict."""
         dt = self.dt or 0.0
+        s = self.sums
         out: dict = {"samples": int(self.n), "duration": self.t_last + dt, "joints": {},
                      "cylinders": {}, "lyapunov": {}}
         for j, name in enumerate(self.joints):
-            jd = {"rms_error": _rms(self.sq[j], self.n), "max_abs_error": float(self.maxabs[j]),
+            jd = {"rms_error": _rms(s.sq[j], self.n), "max_abs_error": float(s.maxabs[j]),
                   "phases": {}, "steady_state_error": {},
-                  "reference_span": float(self.qd_max[j] - self.qd_min[j])
-                  if self.qd_max[j] >= self.qd_min[j] else float("nan")}
+                  "reference_span": float(s.qd_max[j] - s.qd_min[j])
+                  if s.qd_max[j] >= s.qd_min[j] else float("nan")}
             for i, (ph, *_r) in enumerate(self.phases):
-                if self.ph_n[i]:
-                    jd["phases"][ph] = {"rms_error": _rms(self.ph_sq[i, j], self.ph_n[i]),
-                                        "max_abs_error": float(self.ph_max[i, j])}
+                if s.ph_n[i]:
+                    jd["phases"][ph] = {"rms_error": _rms(s.ph_sq[i, j], s.ph_n[i]),
+                                        "max_abs_error": float(s.ph_max[i, j])}
             for ph, rows in self._tail.items():
                 if rows:
                     tt = np.concatenate([r[0] for r in rows])
@@ -182,20 +294,20 @@ class MetricsAccumulator:
             out["joints"][name] = jd
         for c, name in enumerate(self.cyls):
             out["cylinders"][name] = {
-                "p_a_max": float(self.p_max[0, c]), "p_b_max": float(self.p_max[1, c]),
-                "p_a_min": float(self.p_min[0, c]), "p_b_min": float(self.p_min[1, c]),
-                "valve_saturation_time": float(self.sat[c] * dt),
-                "deadzone_dwell_time": float(self.dwell[c] * dt),
+                "p_a_max": float(s.p_max[0, c]), "p_b_max": float(s.p_max[1, c]),
+                "p_a_min": float(s.p_min[0, c]), "p_b_min": float(s.p_min[1, c]),
+                "valve_saturation_time": float(s.sat[c] * dt),
+                "deadzone_dwell_time": float(s.dwell[c] * dt),
             }
             if self.has_ff:
                 out["cylinders"][name].update({
-                    "friction_estimate_rms_error": _rms(self.ff_sq[c], self.n),
-                    "friction_estimate_max_error": float(self.ff_max[c])})
+                    "friction_estimate_rms_error": _rms(s.ff_sq[c], self.n),
+                    "friction_estimate_max_error": float(s.ff_max[c])})
         if self._V_tail:
             Vt = np.concatenate([r[1] for r in self._V_tail])
             tt = np.concatenate([r[0] for r in self._V_tail])
             sel = tt >= tt[-1] - STEADY_WINDOW + 0.5 * dt
-            out["lyapunov"] = {"max": self.V_max, "final": self.V_last,
+            out["lyapunov"] = {"max": float(s.V_max[0]), "final": self.V_last,
                                "final_second_mean": float(np.mean(Vt[sel]))}
         return out
 

@@ -58,6 +58,7 @@ from ._blockstats import (
     S_LAST_NS,
     block_check,
 )
+from ._jit import specialised
 from ._loop import (  # noqa: F401
     BAD_COMMAND,
     BLOCK_FULL,
@@ -325,6 +326,7 @@ class Simulation:
         else:
             k_update = k_probe = ctrl_rec = None
         loop_fn = loop_for(compiled.update if compiled is not None else None)
+        step_fn: list = []  # loop_fn's entry point for this run's argument types
         plant = act.record
         logs = [LogRecord(b.data, b.time_ns, b.col, b.tel_col, b.poses["body_xpos"],
                           b.poses["body_xquat"], b.poses["site_xpos"]) for b in bufs]
@@ -362,9 +364,11 @@ class Simulation:
             k, phase, tt = loop["k"], loop["phase"], loop["t"]
             try:
                 while True:
-                    code, k, phase, b.rows, tt = loop_fn(
-                        k, phase, tt, b.rows, clock, arm_rec, plant, cmd, task, k_update,
-                        k_probe, ctrl_rec, tel, logs[i])
+                    args = (k, phase, tt, b.rows, clock, arm_rec, plant, cmd, task, k_update,
+                            k_probe, ctrl_rec, tel, logs[i])
+                    if not step_fn:  # the loop compiled for these records' types, once
+                        step_fn.append(specialised(loop_fn, args))
+                    code, k, phase, b.rows, tt = step_fn[0](*args)
                     if abs(tt - d.time) > 1e-6:  # MuJoCo's clock went its own way
                         raise Diverged(f"MuJoCo's clock reads {d.time!r} s at t = {tt:.6f} s "
                                        "(its state was reset)")
@@ -801,7 +805,15 @@ class _LogBuffer:
         self.layout = row_layout(table, n_j, n_c)  # the columns of self.data, per field
 
     def block(self) -> LogBlock:
+        """The rows filled so far as a :class:`LogBlock` of views (a full block: the
+        buffer's own field views, in new dicts)."""
         r = self.rows
+        if r == self.size:
+            return LogBlock(time_ns=self.time_ns,
+                            topics={"/arm/state": dict(self.arm),
+                                    "/cylinder/state": dict(self.cyl),
+                                    "/controller/state": dict(self.ctl)},
+                            poses=dict(self.poses), rows=self.data, layout=self.layout)
         return LogBlock(
             time_ns=self.time_ns[:r],
             topics={"/arm/state": {k: v[:r] for k, v in self.arm.items()},
