@@ -56,7 +56,6 @@ from ._mjc import (
     F_COMVEL,
     F_CRB,
     F_FULLM,
-    F_FWDVELOCITY,
     F_KINEMATICS,
     F_MAKEM,
     F_RNE,
@@ -306,7 +305,6 @@ class ModelRecord(NamedTuple):
     qpos: np.ndarray
     qvel: np.ndarray
     act_len: np.ndarray
-    act_vel: np.ndarray
     moment: np.ndarray
     rownnz: np.ndarray
     rowadr: np.ndarray
@@ -426,7 +424,7 @@ def mechanical_terms(t, q, qdot, model, traj, gains, w, H_out, J):
     and J-bar s0 (_W_JS0); H into ``H_out``, J-bar into ``J``. ``model`` a
     :class:`ModelRecord`, ``traj`` the reference's kernel parameters, ``gains`` a
     :class:`CascadeGains` (lambda, K_P1, K_D)."""
-    (fns, m, d, qpos, qvel, act_len, act_vel, moment, rownnz, rowadr, colind, qadr, dadr,
+    (fns, m, d, qpos, qvel, act_len, moment, rownnz, rowadr, colind, qadr, dadr,
      ids, l_min, rne, M, _J, _lu) = model
     nj = q.shape[0]
     nc = J.shape[0]
@@ -452,14 +450,14 @@ def mechanical_terms(t, q, qdot, model, traj, gains, w, H_out, J):
     for j in range(nj):
         qvel[dadr[j]] = qdot[j]
     # mj_fwdPosition's parts that H, J-bar and y depend on (not camlight, collision,
-    # constraints, the factorisation of M), then mj_fwdVelocity for actuator_velocity
+    # constraints, the factorisation of M); dy/dt = J-bar qdot below (MuJoCo's
+    # actuator_velocity, without the rest of mj_fwdVelocity)
     call_md(fns[F_KINEMATICS], m, d)
     call_md(fns[F_COMPOS], m, d)
     call_md(fns[F_TENDON], m, d)
     call_md(fns[F_TRANSMISSION], m, d)
     call_md(fns[F_CRB], m, d)
     call_md(fns[F_MAKEM], m, d)
-    call_md(fns[F_FWDVELOCITY], m, d)
     # H (Dynamics.inertia)
     call_md_ptr(fns[F_FULLM], m, d, M.ctypes.data)
     for i in range(nj):
@@ -491,17 +489,21 @@ def mechanical_terms(t, q, qdot, model, traj, gains, w, H_out, J):
         for j in range(nj):
             hq += H_out[i, j] * w[_W_QDDR, j]
         w[_W_TAU, i] = (hq + w[_W_C, i] + w[_W_G, i]) - K_P1 * w[_W_E, i] - K_D * w[_W_S0, i]
-    # J-bar (dense rows of the sparse actuator moment), y, ydot
+    # J-bar (dense rows of the sparse actuator moment), y, ydot = J-bar qdot
     for r in range(nc):
         a = ids[r]
         for j in range(nj):
             J[r, j] = 0.0
+        ydot = 0.0  # (qvel no longer holds qdot: the bias forces above set it)
         for k in range(rowadr[a], rowadr[a] + rownnz[a]):
+            v = 0.0
             for j in range(nj):
                 if colind[k] == dadr[j]:
                     J[r, j] = moment[k]
+                    v = qdot[j]
+            ydot += moment[k] * v
         w[_W_Y, r] = act_len[a] - l_min[r]
-        w[_W_YDOT, r] = act_vel[a]
+        w[_W_YDOT, r] = ydot
     for r in range(nc):
         js = 0.0
         for j in range(nj):
@@ -749,7 +751,7 @@ def own_model(believed: Config) -> tuple[ArmModel, Dynamics, ModelRecord]:
     d = dyn.d
     nv = arm.model.nv
     rec = ModelRecord(FNS, arm.model._address, d._address, d.qpos, d.qvel, d.actuator_length,
-                      d.actuator_velocity, d.actuator_moment, d.moment_rownnz, d.moment_rowadr,
+                      d.actuator_moment, d.moment_rownnz, d.moment_rowadr,
                       d.moment_colind, arm.qpos_adr, arm.dof_adr, arm.actuator_ids, arm.l_min,
                       np.zeros(nv), np.zeros((nv, nv)), np.zeros((arm.n_cylinders, arm.n_joints)),
                       np.zeros((arm.n_joints, arm.n_joints + 1)))

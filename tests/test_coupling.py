@@ -107,13 +107,21 @@ def test_paper_experiment_within_one_percent_of_the_converged_values():
 
 def test_first_order_coupling_is_the_former_loop_bit_for_bit():
     """simulation.coupling = 'first_order' at the former default (125 us, 1 sub-step) gives
-    the former numbers exactly."""
+    the former numbers exactly: the RMS summed as the former accumulator summed it (numpy's
+    sum over each block of 100 rows, block by block; the metrics now sum row by row, which
+    rounds differently in the last digits) and the largest error."""
     cfg = load_config(overrides=["simulation.coupling='first_order'",
                                  "simulation.timestep=1.25e-4",
                                  "simulation.hydraulic_substeps=1"])
-    j = Simulation(cfg).run(pipeline=False).metrics["joints"]["shoulder"]
-    assert j["rms_error"] == 0.00016015928851068807
+    res = Simulation(cfg).run(keep_history=True, pipeline=False)
+    e = res.history["/arm/state"]["q_error"][:, 0]
+    sq = np.zeros(1)
+    for k in range(0, e.shape[0], 100):
+        sq += np.sum(e[k:k + 100, None] ** 2, axis=0)
+    assert float(np.sqrt(sq[0] / e.shape[0])) == 0.00016015928851068807
+    j = res.metrics["joints"]["shoulder"]
     assert j["max_abs_error"] == 0.0006879883616415228
+    assert j["rms_error"] == pytest.approx(0.00016015928851068807, rel=1e-13)
 
 
 @pytest.mark.parametrize("nsub", [1, 3, 8])
