@@ -1,8 +1,7 @@
 """``hydrocascade analyze``: run metrics from MCAP logs alone, side by side.
 
 No simulation runs here. Each log is read with :func:`hydrocascade.logs.load_run`,
-cut back into :class:`~hydrocascade.recorders.base.LogBlock` s of the size the
-simulation hands its recorders, and fed to the same
+cut back into :class:`~hydrocascade.recorders.base.LogBlock` s and fed to the same
 :class:`~hydrocascade.analysis.MetricsAccumulator` the simulation uses for
 ``summary.json``, with the phases of the trajectory rebuilt from the run's own
 configuration (the ``config_toml`` metadata). The metrics of a log therefore equal
@@ -43,20 +42,12 @@ __all__ = ["resolve_mcap", "load_log", "run_config", "run_phases", "log_blocks",
            "analyze_log", "analyze_paths", "format_table", "run_labels", "analyze_main",
            "joint_error", "BLOCK_ROWS"]
 
-#: rows per block when the run's own block size is unknown; otherwise the log is cut
-#: exactly as the simulation cut it for its recorders and its accumulator
-#: (:func:`hydrocascade.runner.block_size_for`, 0.1 s of rows): with the same blocks
-#: every sum is formed in the same order, so the metrics of a log equal the in-memory
-#: ones bit for bit (any other block size agrees to rounding).
-BLOCK_ROWS = 100
+#: rows per block fed to the accumulator: it sums row by row
+#: (:func:`hydrocascade.analysis.accumulate_block`), so the metrics of a log equal the
+#: run's in-memory ones bit for bit whatever the size; this one only bounds the Python per
+#: block and the views per call
+BLOCK_ROWS = 1000
 
-
-def _block_rows(cfg: Config) -> int:
-    try:
-        from .runner import block_size_for
-    except ImportError:  # pragma: no cover - older runner
-        return BLOCK_ROWS
-    return int(block_size_for(cfg))
 
 # the fields the metrics read (a log without them is not a usable run log)
 _NEEDED = {
@@ -155,7 +146,7 @@ def log_metrics(run: RunLog, cfg: Config | None = None) -> dict:
     cfg = run_config(run) if cfg is None else cfg
     acc = MetricsAccumulator(run_phases(cfg), run.joint_names, run.cylinder_names,
                              cfg.valve.command_limit)
-    for block in log_blocks(run, _block_rows(cfg)):
+    for block in log_blocks(run):
         acc.update(block)
     return acc.result()
 

@@ -14,9 +14,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hydrocascade.analysis import MetricsAccumulator
 from hydrocascade.cli import main
 from hydrocascade.config import ConfigError, load_config
-from hydrocascade.report import analyze_paths, load_log, log_metrics
+from hydrocascade.report import (
+    analyze_paths,
+    load_log,
+    log_blocks,
+    log_metrics,
+    run_config,
+    run_phases,
+)
 from hydrocascade.runner import run_to_directory
 
 SHORT = ["simulation.duration=2.5", "trajectory.t_move=1.0", "trajectory.t_hold=1.5",
@@ -38,7 +46,7 @@ def runs(tmp_path_factory):
 
 
 def _assert_same(a, b, path="metrics"):
-    """Nested dicts equal; floats to float precision (they are in fact bit-identical)."""
+    """Nested dicts equal, floats bit for bit (NaN equal to NaN or null)."""
     if isinstance(a, dict):
         assert isinstance(b, dict) and set(a) == set(b), f"{path}: keys {set(a) ^ set(b)}"
         for k in a:
@@ -47,9 +55,28 @@ def _assert_same(a, b, path="metrics"):
         if a is None or b is None:  # summary.json writes NaN as null
             assert (a is None or math.isnan(a)) and (b is None or math.isnan(b)), path
         else:
-            assert a == pytest.approx(b, rel=1e-12, abs=1e-300), f"{path}: {a!r} != {b!r}"
+            assert a == b, f"{path}: {a!r} != {b!r}"
     else:
         assert a == b, f"{path}: {a!r} != {b!r}"
+
+
+def test_log_metrics_do_not_depend_on_the_block_cut(runs):
+    """The accumulator sums row by row: the log cut into blocks of any size (the run's own
+    were 100 rows) gives the same metrics, bit for bit."""
+    run = load_log(runs["with"].directory)
+    cfg = run_config(run)
+
+    def metrics(rows):
+        acc = MetricsAccumulator(run_phases(cfg), run.joint_names, run.cylinder_names,
+                                 cfg.valve.command_limit)
+        for block in log_blocks(run, rows):
+            acc.update(block)
+        return acc.result()
+
+    whole = metrics(len(run))
+    for rows in (2, 7, 100, 999):
+        _assert_same(metrics(rows), whole, f"blocks of {rows}")
+    _assert_same(whole, runs["with"].result.metrics, "in memory")
 
 
 def test_log_metrics_equal_in_memory_metrics(runs):
