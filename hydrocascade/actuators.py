@@ -442,15 +442,23 @@ def plant_step_second_order(y, ydot, u, dt, plant):
         ff_down = 0.0
         fh_up = 0.0
         ff_up = 0.0
+        tau = cyl[i, TAU]
+        lagging = tau > 0.0
+        e_half, e_end, em1 = hy.lag_decays(h, tau) if lagging else (1.0, 1.0, 0.0)
         for _ in range(nsub):
             sm = s + 0.5 * h
             s1 = s + h
             ym = min(max(yk + sm * (v0 + sm * (0.5 * acc + sm * jerk / 6.0)), 0.0), stroke)
             yb = min(max(yk + s1 * (v0 + s1 * (0.5 * acc + s1 * jerk / 6.0)), 0.0), stroke)
             vm = v0 + sm * (acc + 0.5 * jerk * sm)
-            x_mean = hy.mean_opening(us, u[i], h, cyl[i, TAU], cyl[i, U_LO], cyl[i, U_HI],
-                                     cyl[i, U_MAX])
-            us = hy.spool_step(us, u[i], h, cyl[i, TAU])
+            if lagging:  # the sub-steps' equal decays, computed once
+                x_mean = hy.mean_opening_decay(us, u[i], h, tau, cyl[i, U_LO], cyl[i, U_HI],
+                                               cyl[i, U_MAX], e_half, e_end)
+                us = hy.spool_step_decay(us, u[i], em1)
+            else:
+                x_mean = hy.mean_opening(us, u[i], h, tau, cyl[i, U_LO], cyl[i, U_HI],
+                                         cyl[i, U_MAX])
+                us = hy.spool_step(us, u[i], h, tau)
             x_sum += x_mean
             vam, vbm = hy.chamber_volumes(ym, A_a, A_b, stroke, V_a0, V_b0)
             pa = compress(pa, vam, va, beta, p_min)

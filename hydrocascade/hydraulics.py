@@ -109,8 +109,10 @@ __all__ = [
     "g_u_gain",
     "g_u_inverse",
     "hydraulic_force",
+    "lag_decays",
     "leakage_step",
     "mean_opening",
+    "mean_opening_decay",
     "open_edge_drops",
     "orifice_flow",
     "pressure_derivatives",
@@ -121,6 +123,7 @@ __all__ = [
     "regularised_root",
     "regularised_root_slope",
     "spool_step",
+    "spool_step_decay",
     "valve_flows",
 ]
 
@@ -217,13 +220,29 @@ def spool_step(u_s, u, dt, tau):
     """
     if tau <= 0.0:
         return u
-    return u_s - (u - u_s) * math.expm1(-dt / tau)
+    return spool_step_decay(u_s, u, math.expm1(-dt / tau))
 
 
 @jit
-def _lag_integral(u_s0, u, tau, c, t0, t1):
-    """Integral over [t0, t1] of (u_s(t) - c) dt for u_s(t) = u + (u_s0 - u) exp(-t / tau)."""
-    return (u - c) * (t1 - t0) + (u_s0 - u) * tau * (math.exp(-t0 / tau) - math.exp(-t1 / tau))
+def spool_step_decay(u_s, u, em1):
+    """:func:`spool_step` with its decay em1 = expm1(-dt / tau) given (:func:`lag_decays`:
+    a loop of equal steps computes it once)."""
+    return u_s - (u - u_s) * em1
+
+
+@jit
+def lag_decays(dt, tau):
+    """The spool lag's decays over a step dt [s] (tau [s] > 0): exp(-dt / (2 tau)),
+    exp(-dt / tau) and expm1(-dt / tau), as :func:`mean_opening` and :func:`spool_step`
+    compute them (the same numbers, bit for bit)."""
+    return math.exp(-0.5 * (0.0 + dt) / tau), math.exp(-dt / tau), math.expm1(-dt / tau)
+
+
+@jit
+def _lag_integral(u_s0, u, tau, c, t0, t1, e_diff):
+    """Integral over [t0, t1] of (u_s(t) - c) dt for u_s(t) = u + (u_s0 - u) exp(-t / tau);
+    e_diff = exp(-t0 / tau) - exp(-t1 / tau)."""
+    return (u - c) * (t1 - t0) + (u_s0 - u) * tau * e_diff
 
 
 @jit
@@ -249,11 +268,22 @@ def mean_opening(u_s0, u, dt, tau, u_lo, u_hi, u_max):
     of the step matters where the spool sits at an edge of the overlap (where the
     dead-zone inverse puts it while the piston sticks): the end-of-step opening over- or
     under-states the flow of a whole step there. tau <= 0 or dt <= 0: the opening of u.
+    (:func:`mean_opening_decay` with the step's decays given.)
     """
     if tau <= 0.0:
         return dead_zone(u, u_lo, u_hi, u_max)
     if dt <= 0.0:
         return dead_zone(u_s0, u_lo, u_hi, u_max)
+    e_half, e_end, _em1 = lag_decays(dt, tau)
+    return mean_opening_decay(u_s0, u, dt, tau, u_lo, u_hi, u_max, e_half, e_end)
+
+
+@jit
+def mean_opening_decay(u_s0, u, dt, tau, u_lo, u_hi, u_max, e_half, e_end):
+    """:func:`mean_opening` for tau > 0 and dt > 0, with the step's decays
+    e_half = exp(-dt / (2 tau)) and e_end = exp(-dt / tau) given (:func:`lag_decays`: a
+    loop of equal steps computes them once; a step that the spool crosses an edge of the
+    overlap in computes its pieces' own)."""
     t_a = _crossing(u_s0, u, tau, u_lo, dt)
     t_b = _crossing(u_s0, u, tau, u_hi, dt)
     if t_a > t_b:
@@ -267,11 +297,17 @@ def mean_opening(u_s0, u, dt, tau, u_lo, u_hi, u_max):
         elif k <= 1 and t_b > t0:
             t1 = t_b
         if t1 > t0:
-            mid = u + (u_s0 - u) * math.exp(-0.5 * (t0 + t1) / tau)
+            if t0 == 0.0 and t1 == dt:  # the whole step in one piece: exp(-0) = 1
+                e_mid = e_half
+                e_diff = 1.0 - e_end
+            else:
+                e_mid = math.exp(-0.5 * (t0 + t1) / tau)
+                e_diff = math.exp(-t0 / tau) - math.exp(-t1 / tau)
+            mid = u + (u_s0 - u) * e_mid
             if mid > u_hi:
-                total += _lag_integral(u_s0, u, tau, u_hi, t0, t1) / (u_max - u_hi)
+                total += _lag_integral(u_s0, u, tau, u_hi, t0, t1, e_diff) / (u_max - u_hi)
             elif mid < u_lo:
-                total += _lag_integral(u_s0, u, tau, u_lo, t0, t1) / (u_max + u_lo)
+                total += _lag_integral(u_s0, u, tau, u_lo, t0, t1, e_diff) / (u_max + u_lo)
         t0 = t1
         if t0 >= dt:
             break

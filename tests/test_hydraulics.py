@@ -545,6 +545,26 @@ def test_equilibrium_pressure_is_an_equilibrium():
     assert np.all(dp_a == 0.0) and np.all(dp_b == 0.0)
 
 
+def test_spool_step_with_its_decays_given_is_the_same_step_bit_for_bit():
+    """The sub-step loop computes the lag's decays once (lag_decays); mean_opening_decay and
+    spool_step_decay then give exactly what mean_opening and spool_step give, inside the
+    overlap, beyond it and across its edges (where the step is split)."""
+    rng = np.random.default_rng(5)
+    lo, hi, umax = -0.9, 1.1, 10.0
+    crossed = 0
+    for _ in range(2000):
+        us0, u = rng.uniform(-3, 3, 2)
+        dt = 10 ** rng.uniform(-6, -2)
+        tau = 10 ** rng.uniform(-4, -1)
+        e_half, e_end, em1 = h.lag_decays(dt, tau)
+        assert h.mean_opening_decay(us0, u, dt, tau, lo, hi, umax, e_half, e_end) == \
+            h.mean_opening(us0, u, dt, tau, lo, hi, umax)
+        assert h.spool_step_decay(us0, u, em1) == h.spool_step(us0, u, dt, tau)
+        end = h.spool_step(us0, u, dt, tau)
+        crossed += min(us0, end) < hi < max(us0, end) or min(us0, end) < lo < max(us0, end)
+    assert crossed > 100  # the split steps were exercised
+
+
 def test_mean_opening_is_the_exact_average_over_the_lagging_spool():
     """mean_opening = (1/dt) int dead_zone(u_s(t)) dt, u_s(t) = u + (u_s0 - u) exp(-t/tau)."""
     from hydrocascade.hydraulics import mean_opening
