@@ -50,7 +50,7 @@ import numpy as np
 
 from . import friction as fr
 from . import hydraulics as hy
-from ._jit import jit, jit_hot, jit_inline
+from ._jit import jit, jit_hot, jit_inline, specialised
 from ._mjc import (
     F_COMPOS,
     F_COMVEL,
@@ -805,6 +805,10 @@ class CascadeController:
         self._f_hd_prev = np.zeros(n)
         self._rate = np.zeros(n)
         self._u = np.zeros(n)
+        # the measurement as update passes it to the kernel (float64, contiguous: one
+        # compilation, whose entry point update calls once it has it)
+        self._in = (np.zeros(self.n_joints), np.zeros(self.n_joints), np.zeros(n), np.zeros(n))
+        self._kernel = None
         self._state = np.ones(1, dtype=np.int64)  # [0]: 1 before the first sample
         self._theta = np.full(n, float(self.theta0))
         self._work = np.zeros((N_WORK_ROWS, max(n, self.n_joints)))
@@ -860,7 +864,12 @@ class CascadeController:
 
     def update(self, t: float, meas: Measurement) -> np.ndarray:
         """Eq. 14-18 at the measurement ``meas`` (see :func:`cascade_update`)."""
-        cascade_update(float(t), meas.q, meas.qdot, meas.p_a, meas.p_b, self.record)
+        q, qdot, p_a, p_b = self._in
+        q[:], qdot[:], p_a[:], p_b[:] = meas.q, meas.qdot, meas.p_a, meas.p_b
+        args = (float(t), q, qdot, p_a, p_b, self.record)
+        if self._kernel is None:
+            self._kernel = specialised(cascade_update, args)
+        self._kernel(*args)
         return self._u
 
 

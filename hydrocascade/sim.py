@@ -905,6 +905,8 @@ class Stepper:
         self._sensors = sim.sensors
         self._state = (0, PH_STEP1, 0.0)
         self._warn0 = 0
+        self._entry = None  # the loop's entry point for these records' types (first call)
+        self._checker = _BlockChecker(sim.envelope, sim.arm, sim.actuators, {})
 
     def reset(self, sensor_seed: int | None = None) -> str | None:
         """The initial state, run to the first sample; ``sensor_seed`` (default
@@ -917,6 +919,9 @@ class Stepper:
             dataclasses.replace(sim.cfg.sensors, seed=int(sensor_seed))
         self._sensors = Sensors(scfg, 1.0 / sim.cfg.controller.rate, sim.n_j, sim.n_c)
         sim.envelope.reset()
+        # the compiled envelope checks of Simulation.run (the Python ones for a row that is
+        # not clean, with their message)
+        self._checker = _BlockChecker(sim.envelope, sim.arm, sim.actuators, {})
         self._buf.rows = 0
         self.u[:] = 0.0
         mute_mujoco_warnings(sim.d)
@@ -938,14 +943,16 @@ class Stepper:
         k, phase, t = self._state
         try:
             while True:
-                code, k, phase, buf.rows, t = self._loop(
-                    k, phase, t, buf.rows, self._clock, self._arm, self._plant,
-                    self._cmd, self._task, None, None, None, self._tel, self._log)
+                args = (k, phase, t, buf.rows, self._clock, self._arm, self._plant,
+                        self._cmd, self._task, None, None, None, self._tel, self._log)
+                if self._entry is None:
+                    self._entry = specialised(self._loop, args)
+                code, k, phase, buf.rows, t = self._entry(*args)
                 self._state = (k, phase, t)
                 if abs(t - d.time) > 1e-6:  # MuJoCo's clock went its own way
                     raise Diverged(f"MuJoCo's clock reads {d.time!r} s at t = {t:.6f} s "
                                    "(its state was reset)")
-                _check_envelope(buf, sim.envelope, sim.arm, sim.actuators)
+                self._checker.check(buf)
                 buf.rows = 0
                 if code == NEED_CONTROL:
                     break
