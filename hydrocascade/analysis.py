@@ -1,4 +1,7 @@
-"""Run metrics, computed block by block (memory flat in run length).
+"""Run metrics, computed block by block (memory flat in run length): the sums, extrema
+and counts of a block in one compiled pass over its rows, in the run's order
+(:func:`accumulate_block`), so the metrics do not depend on how the run is cut into
+blocks.
 
 The same :class:`MetricsAccumulator` runs inside the simulation (for
 ``summary.json``) and over MCAP logs (``hydrocascade analyze``), so the two
