@@ -324,15 +324,28 @@ def is_compiled_kernel(fn) -> bool:
     return hasattr(fn, "py_func") and hasattr(fn, "compile")
 
 
-def specialised(fn, args: tuple):
-    """``fn`` compiled for the types of ``args`` (loaded from the cache, or compiled, as a
-    call would), as a function to call with arguments of those same types: numba's entry
-    point of that compilation. A call through the dispatcher types every argument anew
-    (for the loop's records, some hundred arrays: about 60 us a call, measured), the entry
-    point only unboxes them. Without numba (or for a plain function): ``fn``."""
-    if not is_compiled_kernel(fn) or not jit_enabled():
-        return fn
-    return fn.compile(tuple(fn.typeof_pyval(a) for a in args))
+class Specialised:
+    """``fn`` called through the entry point of its compilation for the types of the first
+    call's arguments (loaded from the cache, or compiled, as a call would); every later
+    call must pass arguments of those same types. A call through numba's dispatcher types
+    every argument anew (for the loop's records, some hundred arrays: about 60 us a call,
+    ``scripts/block_cost.py``), the entry point only unboxes them. Without numba (or for a
+    plain function): ``fn`` itself."""
+
+    __slots__ = ("fn", "_entry")
+
+    def __init__(self, fn):
+        self.fn = fn
+        self._entry = None
+
+    def __call__(self, *args):
+        entry = self._entry
+        if entry is None:
+            fn = self.fn
+            if is_compiled_kernel(fn) and jit_enabled():
+                fn = fn.compile(tuple(fn.typeof_pyval(a) for a in args))
+            entry = self._entry = fn
+        return entry(*args)
 
 
 def variant(fn, tag: str, stamp: bytes = b""):

@@ -272,11 +272,11 @@ def plant_step_first_order(y, ydot, u, dt, plant):
         zi = z0
         x = 0.0
         bristles = fmode[i] >= FM_LUGRE
+        decays = hy.lag_decays(h, cyl[i, TAU])  # the sub-steps' equal decays, computed once
         for _ in range(nsub):
             # the opening averaged over the sub-step, exact for the lagging spool
-            x_mean = hy.mean_opening(us, u[i], h, cyl[i, TAU], cyl[i, U_LO], cyl[i, U_HI],
-                                     cyl[i, U_MAX])
-            us = hy.spool_step(us, u[i], h, cyl[i, TAU])
+            x_mean, us = hy.spool_over_step(us, u[i], h, cyl[i, TAU], cyl[i, U_LO],
+                                            cyl[i, U_HI], cyl[i, U_MAX], decays)
             x = hy.dead_zone(us, cyl[i, U_LO], cyl[i, U_HI], cyl[i, U_MAX])
             # 2. valve flows (the motion term is in step 1: ydot = 0 here) ...
             pa, pb = hy.pressure_step(yi, 0.0, pa, pb, x_mean, h, cyl[i, A_A], cyl[i, A_B],
@@ -443,22 +443,15 @@ def plant_step_second_order(y, ydot, u, dt, plant):
         fh_up = 0.0
         ff_up = 0.0
         tau = cyl[i, TAU]
-        lagging = tau > 0.0
-        e_half, e_end, em1 = hy.lag_decays(h, tau) if lagging else (1.0, 1.0, 0.0)
+        decays = hy.lag_decays(h, tau)  # the sub-steps' equal decays, computed once
         for _ in range(nsub):
             sm = s + 0.5 * h
             s1 = s + h
             ym = min(max(yk + sm * (v0 + sm * (0.5 * acc + sm * jerk / 6.0)), 0.0), stroke)
             yb = min(max(yk + s1 * (v0 + s1 * (0.5 * acc + s1 * jerk / 6.0)), 0.0), stroke)
             vm = v0 + sm * (acc + 0.5 * jerk * sm)
-            if lagging:  # the sub-steps' equal decays, computed once
-                x_mean = hy.mean_opening_decay(us, u[i], h, tau, cyl[i, U_LO], cyl[i, U_HI],
-                                               cyl[i, U_MAX], e_half, e_end)
-                us = hy.spool_step_decay(us, u[i], em1)
-            else:
-                x_mean = hy.mean_opening(us, u[i], h, tau, cyl[i, U_LO], cyl[i, U_HI],
-                                         cyl[i, U_MAX])
-                us = hy.spool_step(us, u[i], h, tau)
+            x_mean, us = hy.spool_over_step(us, u[i], h, tau, cyl[i, U_LO], cyl[i, U_HI],
+                                            cyl[i, U_MAX], decays)
             x_sum += x_mean
             vam, vbm = hy.chamber_volumes(ym, A_a, A_b, stroke, V_a0, V_b0)
             pa = compress(pa, vam, va, beta, p_min)

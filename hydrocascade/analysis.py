@@ -241,13 +241,13 @@ class MetricsAccumulator:
         V = ctl.get("lyapunov_V")
         if ff_hat is not None:  # a controller that estimates friction
             self.has_ff = True
+        ff = cyl["f_friction"] if ff_hat is not None else None
         accumulate_block(BlockColumns(
-            time_ns=np.asarray(tns, dtype=np.int64), e=e, qd=_rows2(arm.get("q_desired"), k, nj)
-            if "q_desired" in arm else np.zeros((0, nj)),
+            time_ns=np.asarray(tns, dtype=np.int64), e=e,
+            qd=_rows2(arm.get("q_desired"), k, nj),
             p_a=_rows2(cyl["p_a"], k, nc), p_b=_rows2(cyl["p_b"], k, nc),
             u=_rows2(cyl["valve_command"], k, nc), opening=_rows2(cyl["opening"], k, nc),
-            ff_hat=_rows2(ff_hat, k, nc), ff=_rows2(cyl["f_friction"] if ff_hat is not None
-                                                    else None, k, nc),
+            ff_hat=_rows2(ff_hat, k, nc), ff=_rows2(ff, k, nc),
             V=np.zeros(0) if V is None else np.asarray(V, dtype=float)), self.sums)
         t_lo, t_hi = tns[0] * 1e-9, tns[-1] * 1e-9
         t = None

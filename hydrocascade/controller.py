@@ -50,7 +50,7 @@ import numpy as np
 
 from . import friction as fr
 from . import hydraulics as hy
-from ._jit import jit, jit_hot, jit_inline, specialised
+from ._jit import Specialised, jit, jit_hot, jit_inline
 from ._mjc import (
     F_COMPOS,
     F_COMVEL,
@@ -806,9 +806,9 @@ class CascadeController:
         self._rate = np.zeros(n)
         self._u = np.zeros(n)
         # the measurement as update passes it to the kernel (float64, contiguous: one
-        # compilation, whose entry point update calls once it has it)
+        # compilation, called through its entry point)
         self._in = (np.zeros(self.n_joints), np.zeros(self.n_joints), np.zeros(n), np.zeros(n))
-        self._kernel = None
+        self._kernel = Specialised(cascade_update)
         self._state = np.ones(1, dtype=np.int64)  # [0]: 1 before the first sample
         self._theta = np.full(n, float(self.theta0))
         self._work = np.zeros((N_WORK_ROWS, max(n, self.n_joints)))
@@ -866,10 +866,7 @@ class CascadeController:
         """Eq. 14-18 at the measurement ``meas`` (see :func:`cascade_update`)."""
         q, qdot, p_a, p_b = self._in
         q[:], qdot[:], p_a[:], p_b[:] = meas.q, meas.qdot, meas.p_a, meas.p_b
-        args = (float(t), q, qdot, p_a, p_b, self.record)
-        if self._kernel is None:
-            self._kernel = specialised(cascade_update, args)
-        self._kernel(*args)
+        self._kernel(float(t), q, qdot, p_a, p_b, self.record)
         return self._u
 
 

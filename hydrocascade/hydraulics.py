@@ -123,6 +123,7 @@ __all__ = [
     "regularised_root",
     "regularised_root_slope",
     "spool_step",
+    "spool_over_step",
     "spool_step_decay",
     "valve_flows",
 ]
@@ -232,10 +233,25 @@ def spool_step_decay(u_s, u, em1):
 
 @jit
 def lag_decays(dt, tau):
-    """The spool lag's decays over a step dt [s] (tau [s] > 0): exp(-dt / (2 tau)),
-    exp(-dt / tau) and expm1(-dt / tau), as :func:`mean_opening` and :func:`spool_step`
-    compute them (the same numbers, bit for bit)."""
+    """The spool lag's decays over a step dt [s]: exp(-dt / (2 tau)), exp(-dt / tau) and
+    expm1(-dt / tau), as :func:`mean_opening` and :func:`spool_step` compute them (the same
+    numbers, bit for bit); no lag (tau <= 0): (0, 0, -1), the limit tau -> 0."""
+    if tau <= 0.0:
+        return 0.0, 0.0, -1.0
     return math.exp(-0.5 * (0.0 + dt) / tau), math.exp(-dt / tau), math.expm1(-dt / tau)
+
+
+@jit
+def spool_over_step(u_s, u, dt, tau, u_lo, u_hi, u_max, decays):
+    """The spool over a step dt > 0 [s] with the command u [V] held: (the mean opening,
+    the spool voltage at its end), :func:`mean_opening` and :func:`spool_step` bit for bit,
+    from the step's ``decays`` (:func:`lag_decays`: a loop of equal steps computes them
+    once)."""
+    if tau <= 0.0:
+        return dead_zone(u, u_lo, u_hi, u_max), u
+    e_half, e_end, em1 = decays
+    return (mean_opening_decay(u_s, u, dt, tau, u_lo, u_hi, u_max, e_half, e_end),
+            spool_step_decay(u_s, u, em1))
 
 
 @jit

@@ -1363,14 +1363,15 @@ def _valve_chain(xc, T_steps, dt, nsub, tau, u_lo, u_hi, u_max, c_lo, c_hi, c_ma
     :func:`hydrocascade.hydraulics.mean_opening`). Returns the final spool voltage."""
     us = u_s0
     h = dt / nsub
+    decays = hy.lag_decays(h, tau)
     for k in range(xc.shape[0]):
         u = hy.dead_zone_inverse(xc[k], c_lo, c_hi, c_max)
         cmd[k] = u
         for i in range(T_steps):
             x = 0.0
             for _ in range(nsub):
-                x += hy.mean_opening(us, u, h, tau, u_lo, u_hi, u_max)
-                us = hy.spool_step(us, u, h, tau)
+                x_mean, us = hy.spool_over_step(us, u, h, tau, u_lo, u_hi, u_max, decays)
+                x += x_mean
             out[k * T_steps + i] = x / nsub
     return us
 

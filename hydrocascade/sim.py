@@ -58,7 +58,7 @@ from ._blockstats import (
     S_LAST_NS,
     block_check,
 )
-from ._jit import specialised
+from ._jit import Specialised
 from ._loop import (  # noqa: F401
     BAD_COMMAND,
     BLOCK_FULL,
@@ -325,8 +325,8 @@ class Simulation:
                                         compiled.probe is not None)
         else:
             k_update = k_probe = ctrl_rec = None
-        loop_fn = loop_for(compiled.update if compiled is not None else None)
-        step_fn: list = []  # loop_fn's entry point for this run's argument types
+        # the loop compiled for this run's records, called through its entry point
+        loop_fn = Specialised(loop_for(compiled.update if compiled is not None else None))
         plant = act.record
         logs = [LogRecord(b.data, b.time_ns, b.col, b.tel_col, b.poses["body_xpos"],
                           b.poses["body_xquat"], b.poses["site_xpos"]) for b in bufs]
@@ -364,11 +364,9 @@ class Simulation:
             k, phase, tt = loop["k"], loop["phase"], loop["t"]
             try:
                 while True:
-                    args = (k, phase, tt, b.rows, clock, arm_rec, plant, cmd, task, k_update,
-                            k_probe, ctrl_rec, tel, logs[i])
-                    if not step_fn:  # the loop compiled for these records' types, once
-                        step_fn.append(specialised(loop_fn, args))
-                    code, k, phase, b.rows, tt = step_fn[0](*args)
+                    code, k, phase, b.rows, tt = loop_fn(
+                        k, phase, tt, b.rows, clock, arm_rec, plant, cmd, task, k_update,
+                        k_probe, ctrl_rec, tel, logs[i])
                     if abs(tt - d.time) > 1e-6:  # MuJoCo's clock went its own way
                         raise Diverged(f"MuJoCo's clock reads {d.time!r} s at t = {tt:.6f} s "
                                        "(its state was reset)")
@@ -899,13 +897,12 @@ class Stepper:
         self.ref = self._task.ref
         self._plant = sim.actuators.record  # views of the plant's state
         self._tel = np.zeros(0)  # no controller: no telemetry
-        self._loop = loop_for(None)
+        self._loop = Specialised(loop_for(None))  # through its entry point
         self._log = LogRecord(b.data, b.time_ns, b.col, b.tel_col, b.poses["body_xpos"],
                               b.poses["body_xquat"], b.poses["site_xpos"])
         self._sensors = sim.sensors
         self._state = (0, PH_STEP1, 0.0)
         self._warn0 = 0
-        self._entry = None  # the loop's entry point for these records' types (first call)
         self._checker = _BlockChecker(sim.envelope, sim.arm, sim.actuators, {})
 
     def reset(self, sensor_seed: int | None = None) -> str | None:
@@ -943,11 +940,9 @@ class Stepper:
         k, phase, t = self._state
         try:
             while True:
-                args = (k, phase, t, buf.rows, self._clock, self._arm, self._plant,
-                        self._cmd, self._task, None, None, None, self._tel, self._log)
-                if self._entry is None:
-                    self._entry = specialised(self._loop, args)
-                code, k, phase, buf.rows, t = self._entry(*args)
+                code, k, phase, buf.rows, t = self._loop(
+                    k, phase, t, buf.rows, self._clock, self._arm, self._plant,
+                    self._cmd, self._task, None, None, None, self._tel, self._log)
                 self._state = (k, phase, t)
                 if abs(t - d.time) > 1e-6:  # MuJoCo's clock went its own way
                     raise Diverged(f"MuJoCo's clock reads {d.time!r} s at t = {t:.6f} s "

@@ -546,9 +546,9 @@ def test_equilibrium_pressure_is_an_equilibrium():
 
 
 def test_spool_step_with_its_decays_given_is_the_same_step_bit_for_bit():
-    """The sub-step loop computes the lag's decays once (lag_decays); mean_opening_decay and
-    spool_step_decay then give exactly what mean_opening and spool_step give, inside the
-    overlap, beyond it and across its edges (where the step is split)."""
+    """The sub-step loops compute the lag's decays once (lag_decays); mean_opening_decay,
+    spool_step_decay and spool_over_step then give exactly what mean_opening and spool_step
+    give, inside the overlap, beyond it and across its edges (where the step is split)."""
     rng = np.random.default_rng(5)
     lo, hi, umax = -0.9, 1.1, 10.0
     crossed = 0
@@ -560,9 +560,14 @@ def test_spool_step_with_its_decays_given_is_the_same_step_bit_for_bit():
         assert h.mean_opening_decay(us0, u, dt, tau, lo, hi, umax, e_half, e_end) == \
             h.mean_opening(us0, u, dt, tau, lo, hi, umax)
         assert h.spool_step_decay(us0, u, em1) == h.spool_step(us0, u, dt, tau)
+        assert h.spool_over_step(us0, u, dt, tau, lo, hi, umax, (e_half, e_end, em1)) == \
+            (h.mean_opening(us0, u, dt, tau, lo, hi, umax), h.spool_step(us0, u, dt, tau))
         end = h.spool_step(us0, u, dt, tau)
         crossed += min(us0, end) < hi < max(us0, end) or min(us0, end) < lo < max(us0, end)
     assert crossed > 100  # the split steps were exercised
+    # no lag: the opening of the command, and the spool at it
+    assert h.spool_over_step(0.3, 5.0, 1e-4, 0.0, lo, hi, umax, h.lag_decays(1e-4, 0.0)) == \
+        (h.mean_opening(0.3, 5.0, 1e-4, 0.0, lo, hi, umax), 5.0)
 
 
 def test_mean_opening_is_the_exact_average_over_the_lagging_spool():

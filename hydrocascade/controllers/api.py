@@ -36,7 +36,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .._jit import jit, jit_hot, specialised
+from .._jit import Specialised, jit, jit_hot
 from ..logfields import TelemetryField
 
 __all__ = ["Context", "Measurement", "Truth", "TelemetryField", "TelemetryBuffer", "Compiled",
@@ -155,11 +155,10 @@ class CompiledController:
         for dst, src in zip(m, meas, strict=True):
             if src is not None:
                 dst[:] = src
-        args = (float(t), m, c.record, u)
-        cached = self.__dict__.get("_kernel")
-        if cached is None or cached[0] is not c:  # the kernel compiled for these types
-            cached = self._kernel = (c, specialised(c.update, args))
-        cached[1](*args)
+        kernel = self.__dict__.get("_kernel")
+        if kernel is None or kernel[0] is not c:  # through its entry point
+            kernel = self._kernel = (c, Specialised(c.update))
+        kernel[1](float(t), m, c.record, u)
         return u
 
 
