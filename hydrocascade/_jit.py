@@ -12,8 +12,16 @@ keep running stale code after one of those modules changed. Every kernel of this
 package is therefore cached under one stamp: the SHA-256 of the sources of all
 kernel modules (:data:`KERNEL_MODULES` and any module of the package or of its
 ``controllers`` folder that uses ``@jit``). Editing any of them recompiles every kernel
-once. The cache goes where numba would put it: ``NUMBA_CACHE_DIR`` if set, else the package's
-``__pycache__`` if writable, else the user's cache directory.
+once (kernels of the subpackages, which call no other module's kernels, keep numba's
+stamp of their own file).
+
+Where the cache goes: one directory per version of the kernels' sources,
+``<cache>/kernels/<stamp>-numba<version>/`` (:func:`cache_root`: under ``NUMBA_CACHE_DIR``
+if set, else the user's cache directory), so that every copy of the same sources shares
+one compile: the installed package, a checkout whose tests import it, a second virtual
+environment. The :data:`KEEP_VERSIONS` most recently used versions are kept, older ones
+removed. If that directory cannot be written, numba's own places (the package's
+``__pycache__``, then numba's user-wide directory).
 
 The first compile: with a cold cache (a fresh install, an edit of a kernel
 module, another numba or CPU) the first run compiles the kernels before its
@@ -85,12 +93,56 @@ def _kernel_sources_digest() -> bytes:
     return h.digest()
 
 
-def _install_package_locators() -> None:
-    """Cache this package's kernels under the package-wide stamp, wherever numba would.
+#: versions of the kernels' sources whose compiled kernels stay in the shared cache
+KEEP_VERSIONS = 8
 
-    numba tries its locators in order (``NUMBA_CACHE_DIR``, the source's
-    ``__pycache__``, the user-wide cache directory) and takes the first that
-    applies; each gets a package version here, in the same order, ahead of numba's.
+
+def cache_root() -> str:
+    """The directory that holds this package's compiled kernels, one subdirectory per
+    version of their sources: ``$NUMBA_CACHE_DIR/hydrocascade`` if that is set, else
+    ``hydrocascade`` in the user's cache directory (``$XDG_CACHE_HOME`` or ``~/.cache``
+    on Linux; numba's choice of the platform's place elsewhere)."""
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    if env:
+        return os.path.join(env, "hydrocascade")
+    try:
+        from numba.misc.appdirs import AppDirs
+
+        return AppDirs(appname="hydrocascade", appauthor=False).user_cache_dir
+    except ImportError:  # pragma: no cover - numba without it
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"),
+                                                                ".cache")
+        return os.path.join(base, "hydrocascade")
+
+
+def _prune_versions(kernels: str, current: str, keep: int) -> None:
+    """Remove all but the ``keep`` most recently used version directories under
+    ``kernels`` (``current``, this process's, counts as used now). Best effort: another
+    process may be removing or using them too."""
+    import shutil
+
+    try:
+        os.utime(os.path.join(kernels, current))
+        names = [n for n in os.listdir(kernels) if n != current]
+    except OSError:
+        return
+    dated = []
+    for n in names:
+        try:
+            dated.append((os.stat(os.path.join(kernels, n)).st_mtime, n))
+        except OSError:
+            continue
+    for _t, n in sorted(dated, reverse=True)[max(0, keep - 1):]:
+        shutil.rmtree(os.path.join(kernels, n), ignore_errors=True)
+
+
+def _install_package_locators() -> None:
+    """Cache this package's kernels under the package-wide stamp, in one directory that
+    every copy of the same sources shares (:func:`cache_root`), else wherever numba would.
+
+    numba tries its locators in order and takes the first that applies: here the shared
+    directory first, then package versions of numba's own (the source's
+    ``__pycache__``, the user-wide cache directory), all ahead of numba's.
     """
     try:
         from numba.core import caching
@@ -109,6 +161,12 @@ def _install_package_locators() -> None:
         return
 
     digest = _kernel_sources_digest()
+    try:
+        import numba
+
+        version = f"{digest.hex()[:16]}-numba{numba.__version__}"
+    except ImportError:  # pragma: no cover
+        return
 
     def package_locator(base):
         class Locator(base):
@@ -116,21 +174,56 @@ def _install_package_locators() -> None:
 
             @classmethod
             def from_function(cls, py_func, py_file):
-                if os.path.dirname(os.path.abspath(py_file)) not in KERNEL_DIRS:
+                folder = os.path.dirname(os.path.abspath(py_file))
+                if folder != _HERE and not folder.startswith(_HERE + os.sep):
                     return None
                 loc = super().from_function(py_func, py_file)
-                if loc is not None:  # a variant (:func:`variant`) adds the stamp of its callees
+                if loc is not None:
+                    loc._package_stamp = folder in KERNEL_DIRS
+                    # a variant (:func:`variant`) adds the stamp of its callees
                     loc._extra_stamp = getattr(py_func, "__hydrocascade_stamp__", b"")
                 return loc
 
             def get_source_stamp(self):
-                extra = getattr(self, "_extra_stamp", b"")
+                if not self._package_stamp:  # a subpackage's kernel: its own file's
+                    return super().get_source_stamp()
+                extra = self._extra_stamp
                 return digest + extra if extra else digest
 
         Locator.__name__ = Locator.__qualname__ = f"Package{base.__name__.lstrip('_')}"
         return Locator
 
-    impl._locator_classes = [*map(package_locator, bases), *impl._locator_classes]
+    mixin = getattr(caching, "_SourceFileBackedLocatorMixin", None)
+    locator_base = getattr(caching, "_CacheLocator", None)
+    shared = []
+    if mixin is not None and locator_base is not None:
+        class SharedCacheLocator(mixin, locator_base):
+            """``cache_root()/kernels/<version>/<folder in the package>``."""
+
+            pruned = False
+
+            def __init__(self, py_func, py_file):
+                self._py_file = py_file
+                self._lineno = py_func.__code__.co_firstlineno
+                rel = os.path.relpath(os.path.dirname(os.path.abspath(py_file)), _HERE)
+                self._kernels = os.path.join(cache_root(), "kernels")
+                self._cache_path = os.path.join(self._kernels, version,
+                                                "" if rel == os.curdir else rel)
+
+            def get_cache_path(self):
+                return self._cache_path
+
+            @classmethod
+            def from_function(cls, py_func, py_file):
+                loc = super().from_function(py_func, py_file)
+                if loc is not None and not SharedCacheLocator.pruned:
+                    SharedCacheLocator.pruned = True
+                    _prune_versions(loc._kernels, version, KEEP_VERSIONS)
+                return loc
+
+        shared = [SharedCacheLocator]
+
+    impl._locator_classes = [*map(package_locator, shared + bases), *impl._locator_classes]
 
 
 def jit_enabled() -> bool:

@@ -516,7 +516,8 @@ def _command_figures(runs: dict, long_s: float, repeats: int) -> dict:
 
 def cold_start(overrides: list[str]) -> dict:
     """The whole ``hydrocascade simulate`` command with a cold numba cache: a copy of the
-    package in a fresh directory (its own empty in-tree cache), then the same copy warm;
+    package in a fresh directory with an empty cache of its own (``NUMBA_CACHE_DIR``, which
+    the package's cache honours), then the same copy warm;
     and the top-level imports of the simulating process (``-X importtime``, with
     ``--no-rerun``: the same imports here, none of the log writer's)."""
     tmp = Path(tempfile.mkdtemp(prefix="hc-bench-start-"))
@@ -527,6 +528,7 @@ def cold_start(overrides: list[str]) -> dict:
         shutil.copytree(ROOT / "models", pkg / "models",
                         ignore=shutil.ignore_patterns("__pycache__"))
         env = command_env(tmp / "src")
+        env["NUMBA_CACHE_DIR"] = str(tmp / "numba-cache")
         out = {}
         for label in ("cold", "warm"):
             out[f"{label}_startup_s"] = _timed(_simulate_cmd(overrides, 0.1, tmp / label), env,

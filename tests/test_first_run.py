@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -62,8 +63,11 @@ POOL_SCRIPT = textwrap.dedent('''
         ctx = default_context(sys.argv[1] if len(sys.argv) > 1 else None)
         with process_pool(2, cfg, mp_context=ctx) as pool:
             workers = list(pool.map(worker, [to_toml(cfg)] * 2))
+        import hydrocascade
+
         print(json.dumps({"workers": workers, "parent": compiled(),
-                          "start_method": ctx.get_start_method()}))
+                          "start_method": ctx.get_start_method(),
+                          "package": hydrocascade.__file__}))
 ''')
 
 
@@ -121,6 +125,24 @@ def test_compile_notice_once_when_cold_and_workers_load_the_cache(tmp_path):
     assert COMPILE_NOTICE not in run.stderr
     assert "compiling" not in run.stderr
 
+    # another copy of the same sources (as a checkout beside the installed package) loads
+    # the same compiled kernels: the cache is keyed by the sources, not by where they are
+    copy = tmp_path / "copy"
+    shutil.copytree(ROOT / "hydrocascade", copy / "hydrocascade",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "models", copy / "models")
+    script_copy = copy / "pool_check.py"
+    script_copy.write_text(POOL_SCRIPT)
+    other = _run([str(script_copy)], cache, PYTHONPATH=str(copy))
+    assert other.returncode == 0, other.stderr
+    assert COMPILE_NOTICE not in other.stderr
+    got = json.loads(other.stdout)
+    assert Path(got["package"]).resolve().parent == (copy / "hydrocascade").resolve()
+    assert (got["workers"], got["parent"]) == ([{}, {}], {}), got
+    assert not list((copy / "hydrocascade").rglob("*.nbi"))  # nothing cached in the copy
+    versions = list((cache / "hydrocascade" / "kernels").iterdir())
+    assert len(versions) == 1, versions
+
 
 def test_no_compile_notice_without_jit(tmp_path):
     cache = tmp_path / "numba-cache"  # empty: with the JIT on this would compile
@@ -150,3 +172,18 @@ def test_experiment_paper_shows_progress_on_a_terminal(tmp_path, monkeypatch):
     assert "x real time)" in lines and lines.endswith("\n")
     for name in paper.VARIANTS:
         assert (tmp_path / name / "summary.json").is_file()
+
+
+def test_the_kernel_cache_keeps_the_most_recent_versions(tmp_path):
+    from hydrocascade._jit import _prune_versions
+
+    kernels = tmp_path / "kernels"
+    for i, name in enumerate(["old1", "old2", "new1", "new2", "current"]):
+        (kernels / name).mkdir(parents=True)
+        (kernels / name / "x.nbi").write_bytes(b"")
+        os.utime(kernels / name, (1000.0 + i, 1000.0 + i))
+    os.utime(kernels / "current", (1.0, 1.0))  # in use now, however old its time
+    _prune_versions(str(kernels), "current", 3)
+    assert sorted(p.name for p in kernels.iterdir()) == ["current", "new1", "new2"]
+    assert (kernels / "current").stat().st_mtime > 1e9  # marked as used now
+    _prune_versions(str(tmp_path / "missing"), "current", 3)  # nothing there: nothing done
