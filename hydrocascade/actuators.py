@@ -273,6 +273,8 @@ def plant_step_first_order(y, ydot, u, dt, plant):
         x = 0.0
         bristles = fmode[i] >= FM_LUGRE
         decays = hy.lag_decays(h, cyl[i, TAU])  # the sub-steps' equal decays, computed once
+        # and their equal leakage factors (the volumes are held over the step)
+        leak = hy.leakage_transfer(v_a, v_b, cyl[i, BETA], cyl[i, C_LI], h)
         for _ in range(nsub):
             # the opening averaged over the sub-step, exact for the lagging spool
             x_mean, us = hy.spool_over_step(us, u[i], h, cyl[i, TAU], cyl[i, U_LO],
@@ -284,7 +286,7 @@ def plant_step_first_order(y, ydot, u, dt, plant):
                                       0.0, cyl[i, P_S], cyl[i, P_R], cyl[i, K_A],
                                       cyl[i, K_B], cyl[i, DP_E], cyl[i, P_MIN])
             # ... and leakage across the piston, exact and conservative
-            pa, pb = hy.leakage_step(pa, pb, v_a, v_b, cyl[i, BETA], cyl[i, C_LI], h)
+            pa, pb = hy.leakage_step_transfer(pa, pb, v_a, v_b, cyl[i, BETA], leak)
             if bristles:
                 zi = fr.bristle_step(zi, v, v, abs(v), h, s0, fr.g_ss(v, fc, fs, vs), zba)
         p_a[i] = pa
@@ -456,11 +458,13 @@ def plant_step_second_order(y, ydot, u, dt, plant):
             vam, vbm = hy.chamber_volumes(ym, A_a, A_b, stroke, V_a0, V_b0)
             pa = compress(pa, vam, va, beta, p_min)
             pb = compress(pb, vbm, vb, beta, p_min)
-            pa, pb = hy.leakage_step(pa, pb, vam, vbm, beta, cyl[i, C_LI], 0.5 * h)
+            # half the leakage on either side of the flows (the same volumes, once)
+            leak = hy.leakage_transfer(vam, vbm, beta, cyl[i, C_LI], 0.5 * h)
+            pa, pb = hy.leakage_step_transfer(pa, pb, vam, vbm, beta, leak)
             pa, pb = hy.pressure_step_exponential(
                 ym, 0.0, pa, pb, x_mean, h, A_a, A_b, stroke, V_a0, V_b0, beta, 0.0,
                 cyl[i, P_S], cyl[i, P_R], cyl[i, K_A], cyl[i, K_B], cyl[i, DP_E], p_min)
-            pa, pb = hy.leakage_step(pa, pb, vam, vbm, beta, cyl[i, C_LI], 0.5 * h)
+            pa, pb = hy.leakage_step_transfer(pa, pb, vam, vbm, beta, leak)
             va, vb = hy.chamber_volumes(yb, A_a, A_b, stroke, V_a0, V_b0)
             pa = compress(pa, va, vam, beta, p_min)
             pb = compress(pb, vb, vbm, beta, p_min)

@@ -111,6 +111,8 @@ __all__ = [
     "hydraulic_force",
     "lag_decays",
     "leakage_step",
+    "leakage_step_transfer",
+    "leakage_transfer",
     "mean_opening",
     "mean_opening_decay",
     "open_edge_drops",
@@ -486,13 +488,34 @@ def leakage_step(p_a, p_b, V_a, V_b, beta, C_li, dt):
     dp_a/dt = -beta/V_a C_li (p_a - p_b), dp_b/dt = +beta/V_b C_li (p_a - p_b), so the
     difference decays as exp(-lam dt), lam = beta C_li (1/V_a + 1/V_b), and the volume
     q = (dp_old - dp_new) / (beta (1/V_a + 1/V_b)) that leaves chamber a enters chamber b
-    (V_a p_a + V_b p_b is unchanged to round-off, for any dt).
+    (V_a p_a + V_b p_b is unchanged to round-off, for any dt). The factors that do not
+    depend on the pressures are :func:`leakage_transfer` (a caller that steps the same
+    volumes and dt several times computes them once, :func:`leakage_step_transfer`).
     """
+    return leakage_step_transfer(p_a, p_b, V_a, V_b, beta,
+                                 leakage_transfer(V_a, V_b, beta, C_li, dt))
+
+
+@jit
+def leakage_transfer(V_a, V_b, beta, C_li, dt):
+    """The pressure-independent factors of :func:`leakage_step`: (1 - exp(-lam dt),
+    beta (1/V_a + 1/V_b)) with lam = beta C_li (1/V_a + 1/V_b) (dimensionless, Pa/m^3);
+    (0, 0) without leakage (C_li <= 0 or dt <= 0: the pressures stay as they are)."""
     if C_li <= 0.0 or dt <= 0.0:
-        return p_a, p_b
+        return 0.0, 0.0
     s = 1.0 / V_a + 1.0 / V_b
-    dp = p_a - p_b
-    q = dp * (-math.expm1(-beta * C_li * s * dt)) / (beta * s)
+    return -math.expm1(-beta * C_li * s * dt), beta * s
+
+
+@jit
+def leakage_step_transfer(p_a, p_b, V_a, V_b, beta, transfer):
+    """:func:`leakage_step` with its factors ``transfer`` from :func:`leakage_transfer`:
+    the volume q = (p_a - p_b) (1 - exp(-lam dt)) / (beta (1/V_a + 1/V_b)) goes from
+    chamber a to chamber b (Pa in, Pa out)."""
+    decay, bs = transfer
+    if bs == 0.0:
+        return p_a, p_b
+    q = (p_a - p_b) * decay / bs
     return p_a - beta * q / V_a, p_b + beta * q / V_b
 
 

@@ -287,6 +287,35 @@ def test_leakage_conserves_oil_mass_when_volumes_equal():
     assert abs(p_a - p_b) < 0.05 * 45.5e5
 
 
+def test_leakage_step_is_the_exact_exponential_and_conserves_oil():
+    """Leakage alone, volumes held: (p_a - p_b) decays as exp(-lam dt), lam = beta C_li
+    (1/V_a + 1/V_b), in one step of any length, and V_a p_a + V_b p_b stays put."""
+    y = 0.13
+    v_a, v_b = h.chamber_volumes(y, A_A, A_B, STROKE, V_A0, V_B0)
+    lam = BETA * C_LI * (1 / v_a + 1 / v_b)
+    for dt in (1e-5, 1e-3, 0.3, 10.0):
+        p_a, p_b = h.leakage_step(30e5, 10e5, v_a, v_b, BETA, C_LI, dt)
+        assert (p_a - p_b) / 20e5 == pytest.approx(math.exp(-lam * dt), rel=1e-9)
+        assert v_a * p_a + v_b * p_b == pytest.approx(v_a * 30e5 + v_b * 10e5, rel=1e-15)
+    assert h.leakage_step(30e5, 10e5, v_a, v_b, BETA, 0.0, 1e-3) == (30e5, 10e5)
+    assert h.leakage_step(30e5, 10e5, v_a, v_b, BETA, C_LI, 0.0) == (30e5, 10e5)
+
+
+def test_leakage_with_its_factors_given_is_the_same_step_bit_for_bit():
+    """The sub-step loops compute the leakage factors once per volume pair
+    (leakage_transfer); leakage_step_transfer then gives exactly what leakage_step gives."""
+    rng = np.random.default_rng(7)
+    for _ in range(2000):
+        p_a, p_b = rng.uniform(-0.9e5, 60e5, 2)
+        v_a, v_b = 10 ** rng.uniform(-7, -4, 2)
+        c_li = 0.0 if rng.uniform() < 0.1 else 10 ** rng.uniform(-15, -10)
+        dt = 0.0 if rng.uniform() < 0.05 else 10 ** rng.uniform(-6, -1)
+        beta = 10 ** rng.uniform(8, 9.5)
+        tr = h.leakage_transfer(v_a, v_b, beta, c_li, dt)
+        assert h.leakage_step_transfer(p_a, p_b, v_a, v_b, beta, tr) == \
+            h.leakage_step(p_a, p_b, v_a, v_b, beta, c_li, dt)
+
+
 def test_oil_mass_drift_is_first_order_in_dt():
     y = 0.15
     v_a, v_b = h.chamber_volumes(y, A_A, A_B, STROKE, V_A0, V_B0)
