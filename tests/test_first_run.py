@@ -187,3 +187,38 @@ def test_the_kernel_cache_keeps_the_most_recent_versions(tmp_path):
     assert sorted(p.name for p in kernels.iterdir()) == ["current", "new1", "new2"]
     assert (kernels / "current").stat().st_mtime > 1e9  # marked as used now
     _prune_versions(str(tmp_path / "missing"), "current", 3)  # nothing there: nothing done
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba is not installed: nothing is cached")
+def test_kernels_are_cached_by_version_and_fall_back_when_it_cannot_be_written(tmp_path,
+                                                                               monkeypatch):
+    """Where a kernel's cache goes: ``<NUMBA_CACHE_DIR or the user's cache>/hydrocascade/
+    kernels/<version>/`` (the package's folder structure below it), the same for every
+    copy of the sources; a place that cannot be written hands over to numba's own."""
+    from numba.core import caching
+
+    from hydrocascade import _jit
+    from hydrocascade._loop import run_steps
+    from hydrocascade.controllers import pid
+
+    impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
+    shared = impl._locator_classes[0]
+    assert shared.__name__ == "PackageSharedCacheLocator"
+    py = getattr(run_steps, "py_func", run_steps)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "c"))
+    loc = shared.from_function(py, py.__code__.co_filename)
+    path = Path(loc.get_cache_path())
+    assert path.parent == tmp_path / "c" / "hydrocascade" / "kernels"
+    assert path.name.startswith(_jit._kernel_sources_digest().hex()[:16] + "-numba")
+    assert loc.get_source_stamp() == _jit._kernel_sources_digest()
+    # a kernel of the controllers folder: below the same version, in a folder of its own
+    sub = shared.from_function(getattr(pid.pid_update, "py_func", pid.pid_update),
+                               pid.__file__)
+    assert Path(sub.get_cache_path()) == path / "controllers"
+    # a cache root that cannot be made (below a file): no shared locator, numba's own next
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "file" / "c"))
+    assert shared.from_function(py, py.__code__.co_filename) is None
+    # a function outside the package is left to numba
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "c"))
+    assert shared.from_function(_run, __file__) is None
