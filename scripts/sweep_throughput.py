@@ -7,8 +7,9 @@ Each measurement is a fresh ``hydrocascade sweep`` command (``--logs none``, loc
 ``--jobs J``) of a study of N samples: a grid over ``controller.gains.K_D`` (150 ... 450)
 of the paper experiment in the default configuration (24 s simulated), so it includes
 everything a user waits for: starting the workers, the runs, the results table.
-"runs/min" is what the command prints (samples over its wall time from the first
-sample's submission to the table written); "steady" is J x 60 s over the mean time a
+"runs/min" is what the command prints (samples over its wall time from the moment the
+study starts running, the parent's preparation and the workers' start included, to the
+table written); "steady" is J x 60 s over the mean time a
 worker spent per sample (the table's ``wall_time``), the rate without the start-up;
 "wall" is the whole command, process start and study validation included, and "CPU"
 the CPU time of the command and every process it started (the workers), per sample: what
