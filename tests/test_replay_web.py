@@ -188,10 +188,22 @@ class _DevTools:
     def navigate(self, url: str) -> None:
         self.call("Page.navigate", url=url)
 
-    def screenshot(self, out: Path) -> Path:
+    def screenshot(self, out: Path, timeout: float = 60.0) -> Path:
+        """A screenshot of the page; retried while chromium swaps the page's renderer after
+        a navigation (then, for a moment, "Not attached to an active page")."""
         import base64
+        import time
 
-        data = self.call("Page.captureScreenshot", format="png")["data"]
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                data = self.call("Page.captureScreenshot", format="png")["data"]
+                break
+            except RuntimeError as e:
+                if "Not attached to an active page" not in str(e) or \
+                        time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
         out.write_bytes(base64.b64decode(data))
         return out
 
