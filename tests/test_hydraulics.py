@@ -301,9 +301,20 @@ def test_leakage_step_is_the_exact_exponential_and_conserves_oil():
     assert h.leakage_step(30e5, 10e5, v_a, v_b, BETA, C_LI, 0.0) == (30e5, 10e5)
 
 
+def _leakage_step_in_one_piece(p_a, p_b, V_a, V_b, beta, C_li, dt):
+    """The leakage step as one expression, the form the plant had before its factors were
+    split out (the reference the split form must reproduce bit for bit)."""
+    if C_li <= 0.0 or dt <= 0.0:
+        return p_a, p_b
+    s = 1.0 / V_a + 1.0 / V_b
+    q = (p_a - p_b) * (-math.expm1(-beta * C_li * s * dt)) / (beta * s)
+    return p_a - beta * q / V_a, p_b + beta * q / V_b
+
+
 def test_leakage_with_its_factors_given_is_the_same_step_bit_for_bit():
     """The sub-step loops compute the leakage factors once per volume pair
-    (leakage_transfer); leakage_step_transfer then gives exactly what leakage_step gives."""
+    (leakage_transfer); leakage_step_transfer with them, and leakage_step, give exactly
+    the step written as one expression."""
     rng = np.random.default_rng(7)
     for _ in range(2000):
         p_a, p_b = rng.uniform(-0.9e5, 60e5, 2)
@@ -311,9 +322,10 @@ def test_leakage_with_its_factors_given_is_the_same_step_bit_for_bit():
         c_li = 0.0 if rng.uniform() < 0.1 else 10 ** rng.uniform(-15, -10)
         dt = 0.0 if rng.uniform() < 0.05 else 10 ** rng.uniform(-6, -1)
         beta = 10 ** rng.uniform(8, 9.5)
+        want = _leakage_step_in_one_piece(p_a, p_b, v_a, v_b, beta, c_li, dt)
         tr = h.leakage_transfer(v_a, v_b, beta, c_li, dt)
-        assert h.leakage_step_transfer(p_a, p_b, v_a, v_b, beta, tr) == \
-            h.leakage_step(p_a, p_b, v_a, v_b, beta, c_li, dt)
+        assert h.leakage_step_transfer(p_a, p_b, v_a, v_b, beta, tr) == want
+        assert h.leakage_step(p_a, p_b, v_a, v_b, beta, c_li, dt) == want
 
 
 def test_oil_mass_drift_is_first_order_in_dt():
