@@ -19,6 +19,16 @@ Helpers (``fn`` is ``FNS[...]``, ``m``/``d`` the struct addresses as integers):
 * ``call_md_ptr(fn, m, d, ptr)``: ``void f(m, d, mjtNum*)`` (mj_fullM);
 * ``call_md_ptr_ptr_int(fn, m, d, x, y, n)``: ``void f(m, d, mjtNum*, const mjtNum*, int)``
   (mj_solveM).
+
+MuJoCo's profiling timers (``MjData.timer``): the Python bindings install a timer callback
+(``mjcb_time``) when they are imported, and every ``mj_step1`` / ``mj_step2`` then reads
+the clock at the start and end of each of its internal timers: 34 reads a step of the
+paper rig, 1.3 us of its 11 us loop step on the development machine. The timers measure;
+they change no number of a run. ``HYDROCASCADE_MUJOCO_TIMERS=0`` in the environment turns
+them off in the process (:func:`apply_timer_setting`, at this module's import): the
+``hydrocascade`` command and the project's worker processes set it unless it is set, since
+nothing in them reads ``MjData.timer``; ``1`` (or unset, in a program of one's own) leaves
+them as the bindings have them.
 """
 
 from __future__ import annotations
@@ -34,7 +44,7 @@ from ._jit import HAVE_NUMBA
 
 __all__ = ["FNS", "F_STEP1", "F_STEP2", "F_FWDPOSITION", "F_FWDVELOCITY", "F_COMVEL", "F_RNE",
            "F_FULLM", "F_SOLVEM", "call_md", "call_md_int_ptr", "call_md_ptr",
-           "call_md_ptr_ptr_int", "jit_enabled"]
+           "call_md_ptr_ptr_int", "jit_enabled", "apply_timer_setting", "timers_on"]
 
 _NAMES = ("mj_step1", "mj_step2", "mj_fwdPosition", "mj_fwdVelocity", "mj_comVel", "mj_rne",
           "mj_fullM", "mj_step", "mj_kinematics", "mj_comPos", "mj_tendon", "mj_transmission",
@@ -59,6 +69,42 @@ _LIB = _library()
 #: addresses of the C functions, indexed by the F_* constants
 FNS = np.array([ctypes.cast(getattr(_LIB, n), ctypes.c_void_p).value for n in _NAMES],
                dtype=np.int64)
+
+#: MuJoCo's timer callback (``mjcb_time``, a global of libmujoco); NULL: no timers
+_MJCB_TIME = ctypes.c_void_p.in_dll(_LIB, "mjcb_time")
+#: the callback the bindings installed, to put back
+_BINDINGS_TIMER = _MJCB_TIME.value
+TIMERS_ENV = "HYDROCASCADE_MUJOCO_TIMERS"
+
+
+def timers_on() -> bool:
+    """Whether MuJoCo's profiling timers run in this process (``mjcb_time`` is set)."""
+    return _MJCB_TIME.value is not None
+
+
+def apply_timer_setting() -> bool:
+    """MuJoCo's profiling timers as ``HYDROCASCADE_MUJOCO_TIMERS`` asks; whether they run.
+
+    ``0``: off (``mjcb_time`` NULL: ``MjData.timer`` stays zero, each step reads no
+    clock); ``1``: the bindings' callback; unset or empty: left as it is. Anything else
+    is an error naming the variable. The callback is process-wide, so this is for
+    processes that run nothing but simulations: the ``hydrocascade`` command and the
+    workers of :mod:`hydrocascade.batch` and ``hydrocascade sweep``, which set the
+    variable to 0 unless it is set.
+    """
+    value = os.environ.get(TIMERS_ENV, "").strip()
+    if value == "0":
+        _MJCB_TIME.value = None
+    elif value == "1":
+        if _MJCB_TIME.value is None:
+            _MJCB_TIME.value = _BINDINGS_TIMER
+    elif value:
+        raise ValueError(f"{TIMERS_ENV}={value!r}: allowed 0 (MuJoCo's profiling timers "
+                         "off), 1 (on) or unset (as the bindings have them)")
+    return timers_on()
+
+
+apply_timer_setting()
 
 
 def jit_enabled() -> bool:

@@ -84,6 +84,12 @@ def _fork_is_safe() -> bool:
 def _worker_init() -> None:
     # one simulation thread per worker: the cores run the other workers
     os.environ["HYDROCASCADE_PIPELINE"] = "0"
+    # a worker runs simulations only: MuJoCo's profiling timers off unless the user chose
+    # (hydrocascade._mjc); a forked worker has the module imported already
+    os.environ.setdefault("HYDROCASCADE_MUJOCO_TIMERS", "0")
+    mjc = sys.modules.get("hydrocascade._mjc")
+    if mjc is not None:
+        mjc.apply_timer_setting()
     # a forked worker starts with its parent's handlers: those of a fresh process instead
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -613,6 +613,11 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as e:  # argparse: 2 on bad usage, 0 on --help
         return int(e.code or 0)
+    if argv is None:
+        # nothing in the command reads MuJoCo's profiling timers (MjData.timer), which
+        # read the clock 34 times a step of the paper rig: off unless the user chose
+        # (hydrocascade._mjc)
+        os.environ.setdefault("HYDROCASCADE_MUJOCO_TIMERS", "0")
     if argv is None and args.command == "simulate":
         # a simulate process draws nothing with MuJoCo: skip its OpenGL set-up on import
         # (GLFW's library search, 40-150 ms), unless the user chose a backend

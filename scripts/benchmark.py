@@ -50,7 +50,7 @@ from pathlib import Path
 
 from numba import njit
 
-from hydrocascade._mjc import F_STEP1, F_STEP2, call_md
+from hydrocascade._mjc import F_STEP1, F_STEP2, apply_timer_setting, call_md
 from hydrocascade.actuators import plant_step
 from hydrocascade.controller import cascade_update
 
@@ -757,7 +757,13 @@ def main(argv=None) -> int:
                    help="only the start-up: `hydrocascade simulate --duration 0.1 --out DIR`, "
                    "a warm-up run, then --startup-repeats runs (with --against, interleaved)")
     p.add_argument("--startup-repeats", type=int, default=7)
+    p.add_argument("--mujoco-timers", action="store_true",
+                   help="keep MuJoCo's profiling timers on, in this process and in the commands "
+                   "it starts (the hydrocascade command turns them off)")
     a = p.parse_args(argv)
+    # the timers as the hydrocascade command has them, here and in the commands started
+    os.environ["HYDROCASCADE_MUJOCO_TIMERS"] = "1" if a.mujoco_timers else "0"
+    apply_timer_setting()
     if a.startup:
         res = {"startup": startup(a.overrides, a.startup_repeats, against=a.against)}
         Path(a.out).write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
@@ -771,7 +777,7 @@ def main(argv=None) -> int:
         "timestep": cfg.simulation.timestep,
         "hydraulic_substeps": cfg.simulation.hydraulic_substeps,
         "duration": cfg.simulation.duration, "repeats": a.repeats,
-        "loadavg_before": os.getloadavg()}}
+        "mujoco_timers": a.mujoco_timers, "loadavg_before": os.getloadavg()}}
     import mujoco
 
     import hydrocascade

@@ -113,6 +113,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--out", help="write the figures as JSON here")
     a = ap.parse_args(argv)
+    # MuJoCo's profiling timers as the hydrocascade command has them (off unless set)
+    os.environ.setdefault("HYDROCASCADE_MUJOCO_TIMERS", "0")
+    from hydrocascade._mjc import apply_timer_setting
+    apply_timer_setting()
     import hydrocascade
 
     res = {"package": os.path.dirname(hydrocascade.__file__),
