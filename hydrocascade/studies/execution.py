@@ -476,22 +476,26 @@ def _write_atomic(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def _warm_configs(tasks: list[dict], limit: int = 8):
-    """The configurations of the first ``limit`` tasks (what the pool warms up with)."""
+def _first_configs(tasks: list[dict], limit: int = 8) -> list[tuple[dict, object]]:
+    """The first ``limit`` tasks with their configurations, read once (what the pool warms
+    up with and the parent preloads); a sample whose configuration does not load is left
+    out (its row says why)."""
     from ..config import load_config_text
 
+    out = []
     for t in tasks[:limit]:
         try:
-            yield load_config_text(t["config_toml"], source=f"sample {t['index']}")
-        except ConfigError:  # that sample's row says why
+            out.append((t, load_config_text(t["config_toml"], source=f"sample {t['index']}")))
+        except ConfigError:
             continue
+    return out
 
 
-def _preload(tasks: list[dict], limit: int = 8) -> None:
+def _preload(first: list[tuple[dict, object]]) -> None:
     """What each worker would do first, done once in the parent of forked workers (they
     start with it): the code digest, the reference kinematics of the gain conditions
-    and the stroke checks of the first ``limit`` samples' rigs and references, and the
-    compiled valve flows of the row's statistics loaded."""
+    and the stroke checks of the first samples' rigs and references (``first``, from
+    :func:`_first_configs`), and the compiled valve flows of the row's statistics loaded."""
     import numpy as np
 
     from .._blockstats import supply_flows
@@ -502,9 +506,8 @@ def _preload(tasks: list[dict], limit: int = 8) -> None:
     z = np.zeros(1)
     supply_flows(z, z, z, 1.0, 1.0, 1.0, 1.0, np.zeros(1))
     seen = set()
-    for t in tasks[:limit]:
+    for t, cfg in first:
         try:
-            cfg = _load(t)
             key = _stroke_key(cfg)
             if key in seen:
                 continue
@@ -517,21 +520,16 @@ def _preload(tasks: list[dict], limit: int = 8) -> None:
             continue
 
 
-def _load(task: dict):
-    from ..config import load_config_text
-
-    return load_config_text(task["config_toml"], source=f"sample {task['index']}")
-
-
 def _run_local(tasks: list[dict], jobs: int, accept, start_method: str | None) -> None:
     from concurrent.futures import FIRST_COMPLETED, wait
 
     from ..batch import default_context, process_pool
 
     ctx = default_context(start_method)
+    first = _first_configs(tasks)
     if ctx.get_start_method() == "fork":
-        _preload(tasks)
-    ex = process_pool(jobs, _warm_configs(tasks), mp_context=ctx, initializer=_pool_init,
+        _preload(first)
+    ex = process_pool(jobs, [c for _, c in first], mp_context=ctx, initializer=_pool_init,
                       logs=any(t.get("logs", "none") != "none" for t in tasks))
     pending = set()
     try:
