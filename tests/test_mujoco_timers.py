@@ -19,7 +19,7 @@ ENV = "HYDROCASCADE_MUJOCO_TIMERS"
 _STEP_TIMER = int(mujoco.mjtTimer.mjTIMER_STEP)
 
 # a fresh interpreter: steps a small model, prints whether the timers ran and what they hold
-_PROBE = """
+_PROBE = f"""
 import mujoco
 from hydrocascade import _mjc
 m = mujoco.MjModel.from_xml_string(
@@ -27,8 +27,8 @@ m = mujoco.MjModel.from_xml_string(
 d = mujoco.MjData(m)
 for _ in range(100):
     mujoco.mj_step(m, d)
-print(_mjc.timers_on(), d.timer[%d].duration > 0)
-""" % _STEP_TIMER
+print(_mjc.timers_on(), d.timer[{_STEP_TIMER}].duration > 0)
+"""
 
 
 def _probe(value: str | None) -> subprocess.CompletedProcess:
