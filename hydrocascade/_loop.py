@@ -17,7 +17,9 @@ described in :mod:`hydrocascade.sim` does, calling MuJoCo's C functions directly
   pressures, friction) and ``ctrl = f_L``;
 * at a log sample the controller's probe (if it has one) and one row of the columnar log
   (:func:`write_row`), then :func:`hydrocascade.actuators.plant_commit`; when the block is
-  full, a return to Python (metrics, recorders, envelope, Ctrl-C), which resumes;
+  full, a return to Python (metrics, recorders, envelope, Ctrl-C), which resumes; at the
+  end of a check block (:class:`LogRecord`) with more MuJoCo warnings than the run
+  allows, the same return with the rows so far;
 * ``mj_step2``.
 
 How the plant follows MuJoCo's step (``simulation.coupling``) is docs/timestep.md.
@@ -176,7 +178,11 @@ class LogRecord(NamedTuple):
     """The block of log rows being filled: ``rows`` (size, columns) with ``col[Col.X]`` the
     first column of fixed field X and ``tel_col`` the first of the controller's telemetry
     (:meth:`hydrocascade.logfields.FieldTable.layout`), their times [ns], and the poses of
-    every body and site for the 3D views."""
+    every body and site for the 3D views. The run's checks go by blocks of ``check_rows``
+    rows (a divisor of the size): at the end of each, the loop returns early (as if the
+    block were full) once MuJoCo's warning counts (``warn``, a view of
+    ``MjData.warning.number``) add up to more than ``warn_limit``, so that the run stops
+    where a block of ``check_rows`` rows would have stopped it."""
 
     rows: np.ndarray
     time_ns: np.ndarray
@@ -185,6 +191,18 @@ class LogRecord(NamedTuple):
     body_xpos: np.ndarray
     body_xquat: np.ndarray
     site_pos: np.ndarray
+    check_rows: int
+    warn: np.ndarray
+    warn_limit: int
+
+
+@jit_hot
+def warnings_over(warn, limit):
+    """Whether MuJoCo's warning counts ``warn`` add up to more than ``limit``."""
+    n = 0
+    for i in range(warn.shape[0]):
+        n += warn[i]
+    return n > limit
 
 
 @jit_hot
@@ -505,8 +523,11 @@ def run_steps(k, phase, t, r, clock, arm, plant, cmd, task, update, probe, ctrl,
                 write_row(r, t, log, arm, plant, cmd, task, tel)
                 r += 1
             plant_commit(plant)
-            if logged and r >= size:
-                return BLOCK_FULL, k, phase, r, t
+            if logged:
+                if r >= size:
+                    return BLOCK_FULL, k, phase, r, t
+                if r % log.check_rows == 0 and warnings_over(log.warn, log.warn_limit):
+                    return BLOCK_FULL, k, phase, r, t  # the run stops at this check
         call_md(arm.fns[F_STEP2], arm.m, arm.d)
         k += 1
         t = t0 + k * dt

@@ -2,7 +2,7 @@
 
 ``run_to_directory`` is what ``hydrocascade simulate`` does, as a library call.
 Signals: SIGINT and SIGTERM set a flag that the loop polls once per log block
-(:func:`block_size_for`: 0.1 s simulated), so the run ends within a fraction of a
+(:func:`hydrocascade.sim.check_block_rows`: 0.1 s simulated), so the run ends within a fraction of a
 second with its logs closed and status "interrupted"; the previous handlers are
 restored on return (nothing stays installed in the process).
 
@@ -129,15 +129,6 @@ def _write_atomic(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def block_size_for(cfg: Config) -> int:
-    """Log rows per block: one block spans at most 0.1 s simulated.
-
-    The envelope checks and the signal flag are polled once per block, so this bounds
-    how long a diverging or interrupted run goes on (``logging.rate`` >= 10 Hz).
-    """
-    return max(1, int(math.floor(0.1 * cfg.logging.rate + 1e-9)))
-
-
 def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool = True,
                      progress: Callable[[float, float], None] | None = None,
                      handle_signals: bool = True, force: bool = False,
@@ -245,7 +236,7 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
             if on_start is not None:
                 on_start()
             res = sim.run(recorders, keep_history=keep_history, should_stop=stop.is_set,
-                          progress=progress, block_size=block_size_for(cfg))
+                          progress=progress, block_size=sim.check_rows)
         except BaseException as e:
             for r in recorders:
                 r.close("diverged", f"internal error: {type(e).__name__}: {e}")

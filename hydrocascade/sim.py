@@ -112,7 +112,11 @@ class RunResult:
 
 
 class _OutOfEnvelope(Diverged):
-    """Raised by the envelope check of a block (that block's events are already counted)."""
+    """Raised by the envelope check of a block (that block's events are already counted);
+    ``rows``: where the run stops in the block checked (the end of its check block that
+    left the envelope), None for all of it."""
+
+    rows: int | None = None
 
 
 @dataclass
@@ -149,6 +153,25 @@ class _Envelope:
         events["end_stop_max_speed"] = self.max_speed
 
 
+#: the check blocks in one block of a run that streams its log to no one
+#: (``Simulation.run`` without recorders or callbacks, the samples of a study without
+#: logs): the same checks at the same rows, the Python between two blocks paid a tenth
+#: as often
+UNRECORDED_BLOCKS = 10
+
+
+def check_block_rows(cfg: Config) -> int:
+    """Log rows per check block: 0.1 s simulated (``logging.rate`` >= 10 Hz).
+
+    A run is checked (envelope, MuJoCo's warnings) at the end of every check block, and a
+    run that leaves its envelope stops at the end of the check block where it did, so this
+    bounds how long a diverging run goes on. A block of log rows handed to the recorders
+    holds one check block or a whole number of them (:meth:`Simulation.run`), and the run
+    is the same whatever their number.
+    """
+    return max(1, int(math.floor(0.1 * cfg.logging.rate + 1e-9)))
+
+
 class Simulation:
     """One run of the configured rig, controller and experiment."""
 
@@ -175,6 +198,7 @@ class Simulation:
         self.dt = dt
         self.ctrl_every = int(round(1.0 / (cfg.controller.rate * dt)))
         self.log_every = int(round(1.0 / (cfg.logging.rate * dt)))
+        self.check_rows = check_block_rows(cfg)
         self.n_steps = int(round(cfg.simulation.duration / dt))
         self.envelope = _Envelope(p_max=2.0 * cfg.valve.supply_pressure + 1e6,
                                   impact_speed=cfg.simulation.max_end_stop_speed)
@@ -271,11 +295,16 @@ class Simulation:
     def run(self, recorders: Sequence[Recorder] = (), keep_history: bool = False,
             should_stop: Callable[[], bool] | None = None,
             progress: Callable[[float, float], None] | None = None,
-            block_size: int = 100, pipeline: bool | None = None) -> RunResult:
+            block_size: int | None = None, pipeline: bool | None = None) -> RunResult:
         """Simulate ``simulation.duration`` seconds; hand the log to ``recorders`` in blocks.
 
-        Recorders must already be open. ``should_stop`` is polled once per block
-        (about every 0.1 s simulated at the default rates).
+        Recorders must already be open. ``block_size``: log rows per block (default: one
+        check block, 0.1 s simulated, :func:`check_block_rows`; :data:`UNRECORDED_BLOCKS`
+        of them for a run without recorders, ``progress`` and ``should_stop``). The run is
+        checked at the end of every check block whatever the block size, so the run
+        (status, reason, t_end, metrics, events, log) is the same for every multiple of
+        it; a block size that is not a multiple is checked block by block. ``should_stop``
+        and ``progress`` are called once per block.
 
         ``pipeline`` (default: :func:`pipeline_default`): the next block
         is simulated in a worker thread (the compiled loop releases the GIL) while this
@@ -289,6 +318,13 @@ class Simulation:
         if pipeline is None:
             pipeline = pipeline_default(bool(recorders))
         table = self.fields
+        if block_size is None:  # a run that reports to no one before its end: long blocks
+            quiet = not recorders and progress is None and should_stop is None
+            block_size = self.check_rows * (UNRECORDED_BLOCKS if quiet else 1)
+        block_size = int(block_size)
+        # the rows between two checks: a check block, or the whole block if it holds no
+        # whole number of them
+        check_rows = self.check_rows if block_size % self.check_rows == 0 else block_size
         bufs = [_LogBuffer(block_size, n_j, n_c, m.nbody, m.nsite, table) for _ in range(2)]
         metrics = MetricsAccumulator(self.trajectory.phases(), list(arm.joint_names),
                                      list(arm.cylinder_names), cfg.valve.command_limit)
@@ -328,8 +364,13 @@ class Simulation:
         # the loop compiled for this run's records, called through its entry point
         loop_fn = Specialised(loop_for(compiled.update if compiled is not None else None))
         plant = act.record
+        # MuJoCo's warning counts (a view of this MjData's), read by the loop and here
+        warn = d.warning.number
+        mute_mujoco_warnings(d)
+        warn0 = _warning_count(warn)
         logs = [LogRecord(b.data, b.time_ns, b.col, b.tel_col, b.poses["body_xpos"],
-                          b.poses["body_xquat"], b.poses["site_xpos"]) for b in bufs]
+                          b.poses["body_xquat"], b.poses["site_xpos"], int(check_rows), warn,
+                          int(warn0 + self.envelope.max_warnings)) for b in bufs]
         act_len, act_vel, ids, l_min = d.actuator_length, d.actuator_velocity, \
             arm.actuator_ids, arm.l_min
 
@@ -339,8 +380,8 @@ class Simulation:
         wall0 = time.perf_counter()
         t = float(d.time)
         loop = {"k": 0, "phase": PH_STEP1, "t": t}
-        mute_mujoco_warnings(d)
-        warn0 = _warning_count(d)
+        t0 = clock.t0
+        done_rows = [0]  # rows handed on before the block being checked
         if inline:  # the first measurement, as the loop takes it at its first sample
             meas_rec.q[:], meas_rec.qdot[:] = d.qpos[qadr], d.qvel[vadr]
             meas_rec.p_a[:], meas_rec.p_b[:] = act.p_a, act.p_b
@@ -390,7 +431,20 @@ class Simulation:
             metrics.update(block)
             if history is not None:
                 history.append(block.copy())
+            done_rows[0] += b.rows
             b.rows = 0
+
+        def check(b: _LogBuffer) -> None:
+            """The checks of every check block of ``b``; a run that left its envelope
+            stops at the end of the check block where it did (``b`` cut there, its
+            ``t_end`` the time of that block's last row: t0 + k dt, as the loop's clock)."""
+            try:
+                checker.check(b, check_rows)
+            except _OutOfEnvelope as e:
+                if e.rows is not None and e.rows < b.rows:
+                    b.rows = e.rows
+                    b.t_end = t0 + ((done_rows[0] + e.rows - 1) * log_every) * dt
+                raise
 
         pool = ThreadPoolExecutor(1, thread_name_prefix="hydrocascade-loop") if pipeline \
             else None
@@ -425,11 +479,11 @@ class Simulation:
                 t = buf.t_end
                 if code == DONE:  # the final partial block
                     if buf.rows:
-                        checker.check(buf)
+                        check(buf)
                         flush(buf)
                     break
-                checker.check(buf)
-                nw = _warning_count(d) - warn0
+                check(buf)
+                nw = _warning_count(warn) - warn0
                 if nw > env.max_warnings:
                     raise Diverged(f"MuJoCo reported {nw} warning(s) at t = {t:.3f} s "
                                    "(unstable or ill-posed simulation)")
@@ -445,6 +499,7 @@ class Simulation:
         except Diverged as e:
             discard_ahead()
             status, reason = "diverged", str(e)
+            t = buf.t_end
             buf.trim_finite()
             flush(buf)
         except (ArithmeticError, np.linalg.LinAlgError) as e:  # e.g. a division by zero
@@ -469,7 +524,7 @@ class Simulation:
             if pool is not None:
                 pool.shutdown(wait=True)
         checker.finish()
-        events["mujoco_warnings"] = _warning_count(d) - warn0
+        events["mujoco_warnings"] = _warning_count(warn) - warn0
         env.merge_into(events)
         hist = _concat(history, arm) if history is not None else None
         return RunResult(status=status, reason=reason, metrics=metrics.result(), events=events,
@@ -581,8 +636,9 @@ def pipeline_default(recording: bool = True) -> bool:
     return env == "1" and (os.cpu_count() or 1) > 1
 
 
-def _warning_count(d) -> int:
-    return int(d.warning.number.sum())
+def _warning_count(numbers: np.ndarray) -> int:
+    """The sum of MuJoCo's warning counts (``MjData.warning.number``, or a view of it)."""
+    return int(numbers.sum())
 
 
 def mute_mujoco_warnings(d) -> None:
@@ -647,9 +703,19 @@ class _BlockChecker:
             env.prev_ydot = self.prev_v.copy()
         self._in_env = True
 
-    def check(self, buf: _LogBuffer) -> None:
-        """Check the block (raises :class:`Diverged` as :func:`_check_envelope` does) and
-        count its events."""
+    def check(self, buf: _LogBuffer, check_rows: int | None = None) -> None:
+        """Check the block, ``check_rows`` rows at a time (default: all of it), each as
+        :func:`_check_envelope` checks a block (raising :class:`Diverged` with the end of
+        that check block as ``rows``), and count its events."""
+        r = buf.rows
+        step = r if not check_rows else int(check_rows)
+        a = 0
+        while a < r:
+            b = min(a + step, r)
+            self._check_rows(buf if (a, b) == (0, r) else buf.window(a, b), b)
+            a = b
+
+    def _check_rows(self, buf: _LogBuffer, end: int) -> None:
         env = self.env
         if not self._in_env and block_check(
                 buf.data, buf.time_ns, buf.rows, buf.col, env.p_max, env.impact_speed,
@@ -657,7 +723,11 @@ class _BlockChecker:
                 self.state, self.max_speed, self.prev_c, self.prev_v, self.counts) == CLEAN:
             return
         self._store()
-        _check_envelope(buf, env, self.arm, self.act)
+        try:
+            _check_envelope(buf, env, self.arm, self.act)
+        except _OutOfEnvelope as e:
+            e.rows = end
+            raise
         ev, act = self.events, self.act
         ev["cavitation_samples"] += buf.count_cavitation(act.cyl[:, P_MIN])
         ev["end_stop_samples"] += buf.count_end_stop(act.cyl[:, STROKE])
@@ -802,6 +872,20 @@ class _LogBuffer:
                       "site_xpos": np.zeros((size, nsite, 3))}
         self.layout = row_layout(table, n_j, n_c)  # the columns of self.data, per field
 
+    def window(self, a: int, b: int) -> _LogBuffer:
+        """Rows a ... b-1 as a buffer of their own (views of this one's arrays, all filled)."""
+        w = object.__new__(_LogBuffer)
+        w.size = w.rows = b - a
+        w.t_end = self.t_end
+        w.time_ns = self.time_ns[a:b]
+        w.table, w.col, w.tel_col, w.layout = self.table, self.col, self.tel_col, self.layout
+        w.data = self.data[a:b]
+        w.arm = {k: v[a:b] for k, v in self.arm.items()}
+        w.cyl = {k: v[a:b] for k, v in self.cyl.items()}
+        w.ctl = {k: v[a:b] for k, v in self.ctl.items()}
+        w.poses = {k: v[a:b] for k, v in self.poses.items()}
+        return w
+
     def block(self) -> LogBlock:
         """The rows filled so far as a :class:`LogBlock` of views (a full block: the
         buffer's own field views, in new dicts)."""
@@ -898,8 +982,11 @@ class Stepper:
         self._plant = sim.actuators.record  # views of the plant's state
         self._tel = np.zeros(0)  # no controller: no telemetry
         self._loop = Specialised(loop_for(None))  # through its entry point
+        # the Stepper checks MuJoCo's warnings itself, at every sample: the loop never stops
+        # for them (a check block of the whole buffer, no limit it could pass)
         self._log = LogRecord(b.data, b.time_ns, b.col, b.tel_col, b.poses["body_xpos"],
-                              b.poses["body_xquat"], b.poses["site_xpos"])
+                              b.poses["body_xquat"], b.poses["site_xpos"], int(b.size),
+                              sim.d.warning.number, np.iinfo(np.int64).max)
         self._sensors = sim.sensors
         self._state = (0, PH_STEP1, 0.0)
         self._warn0 = 0
@@ -922,7 +1009,7 @@ class Stepper:
         self._buf.rows = 0
         self.u[:] = 0.0
         mute_mujoco_warnings(sim.d)
-        self._warn0 = _warning_count(sim.d)
+        self._warn0 = _warning_count(sim.d.warning.number)
         self._state = (0, PH_STEP1, float(sim.d.time))
         self.sample = -1
         return self._advance()
@@ -951,7 +1038,7 @@ class Stepper:
                 buf.rows = 0
                 if code == NEED_CONTROL:
                     break
-            nw = _warning_count(d) - self._warn0
+            nw = _warning_count(d.warning.number) - self._warn0
             if nw > sim.envelope.max_warnings:
                 raise Diverged(f"MuJoCo reported {nw} warning(s) at t = {t:.3f} s "
                                "(unstable or ill-posed simulation)")
