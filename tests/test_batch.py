@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from same_run import assert_same_run  # tests/same_run.py (pytest puts tests/ on sys.path)
 
 from hydrocascade.batch import run_many
 from hydrocascade.config import load_config
@@ -40,10 +41,7 @@ def test_run_many_pipelined_run_is_the_same_run():
     cfg = _configs()[0]
     a = Simulation(cfg).run(pipeline=True, keep_history=True)
     b = Simulation(cfg).run(pipeline=False, keep_history=True)
-    assert a.metrics == b.metrics and a.events == b.events and a.t_end == b.t_end
-    for topic in ("/arm/state", "/cylinder/state", "/controller/state"):
-        for f, arr in a.history[topic].items():
-            assert (arr == b.history[topic][f]).all(), (topic, f)
+    assert_same_run(a, b)
 
 
 def test_run_many_errors(tmp_path):

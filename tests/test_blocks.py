@@ -3,8 +3,8 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
+from same_run import assert_same_run  # tests/same_run.py (pytest puts tests/ on sys.path)
 
 from hydrocascade.config import load_config
 from hydrocascade.sim import UNRECORDED_BLOCKS, Simulation, check_block_rows
@@ -38,18 +38,6 @@ def _run(overrides, block_size, pipeline=False, warn_at=None):
     return sim.run(pipeline=pipeline, keep_history=True, block_size=block_size)
 
 
-def _same(a, b) -> None:
-    assert (a.status, a.reason, a.t_end) == (b.status, b.reason, b.t_end)
-    assert a.metrics == b.metrics and a.events == b.events
-    assert a.history.keys() == b.history.keys()
-    for topic, fields in a.history.items():
-        if isinstance(fields, dict):
-            for f, arr in fields.items():
-                assert np.array_equal(arr, b.history[topic][f]), (topic, f)
-        else:
-            assert np.array_equal(fields, b.history[topic]), topic
-
-
 @pytest.mark.parametrize("case", list(CASES))
 def test_the_run_is_the_same_for_every_whole_number_of_check_blocks(case):
     rows = check_block_rows(load_config(None, CASES[case]))
@@ -62,7 +50,7 @@ def test_the_run_is_the_same_for_every_whole_number_of_check_blocks(case):
         # it stopped at the end of the check block where it left the envelope
         assert round(ref.t_end * 1000) % rows == rows - 1
     for size, pipeline in ((3 * rows, False), (UNRECORDED_BLOCKS * rows, True), (None, False)):
-        _same(ref, _run(CASES[case], size, pipeline))
+        assert_same_run(ref, _run(CASES[case], size, pipeline))
 
 
 def test_a_run_stopped_by_mujoco_warnings_stops_at_that_check_block():
@@ -72,14 +60,14 @@ def test_a_run_stopped_by_mujoco_warnings_stops_at_that_check_block():
     assert ref.t_end == pytest.approx(0.599) and ref.history["time"][-1] == pytest.approx(0.599)
     assert ref.events["mujoco_warnings"] == 1
     for size in (1000, 300):
-        _same(ref, _run(ov, size, warn_at=551))
+        assert_same_run(ref, _run(ov, size, warn_at=551))
 
 
 def test_a_block_size_that_is_no_whole_number_of_check_blocks_checks_each_block():
     ov = CASES["pressure beyond supply"]
     a = _run(ov, 30)
     assert a.status == "diverged" and round(a.t_end * 1000) % 30 == 29
-    _same(a, _run(ov, 30, pipeline=True))
+    assert_same_run(a, _run(ov, 30, pipeline=True))
 
 
 def test_the_default_block_of_a_run_without_recorders_holds_several_check_blocks(monkeypatch):
@@ -107,4 +95,4 @@ def test_the_default_block_of_a_run_without_recorders_holds_several_check_blocks
     sizes.clear()
     quiet = Simulation(cfg).run(keep_history=True)
     assert set(sizes) == {UNRECORDED_BLOCKS * rows}  # no recorder, no callback: long blocks
-    _same(recorded, quiet)
+    assert_same_run(recorded, quiet)

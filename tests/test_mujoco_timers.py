@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 import mujoco
-import numpy as np
+from same_run import assert_same_run  # tests/same_run.py (pytest puts tests/ on sys.path)
 
 from hydrocascade import _mjc
 from hydrocascade.batch import process_pool
@@ -93,11 +93,4 @@ def test_a_run_is_the_same_with_and_without_the_timers(monkeypatch):
     finally:
         monkeypatch.setenv(ENV, "1")
         _mjc.apply_timer_setting()
-    assert on.metrics == off.metrics and on.events == off.events and on.t_end == off.t_end
-    assert on.history.keys() == off.history.keys()
-    for topic, fields in on.history.items():
-        if isinstance(fields, dict):
-            for f, arr in fields.items():
-                assert np.array_equal(arr, off.history[topic][f]), (topic, f)
-        else:
-            assert np.array_equal(fields, off.history[topic]), topic
+    assert_same_run(on, off)
