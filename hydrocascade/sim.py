@@ -712,16 +712,20 @@ class _BlockChecker:
         a = 0
         while a < r:
             b = min(a + step, r)
-            self._check_rows(buf if (a, b) == (0, r) else buf.window(a, b), b)
+            self._check_rows(buf, a, b)
             a = b
 
-    def _check_rows(self, buf: _LogBuffer, end: int) -> None:
+    def _check_rows(self, buf: _LogBuffer, a: int, end: int) -> None:
+        """Rows a ... end-1 of ``buf``, as one block."""
         env = self.env
         if not self._in_env and block_check(
-                buf.data, buf.time_ns, buf.rows, buf.col, env.p_max, env.impact_speed,
-                env.y_overtravel, self.stroke, self.p_min, self.stroke_events, self.u_max,
-                self.state, self.max_speed, self.prev_c, self.prev_v, self.counts) == CLEAN:
+                buf.data[a:end], buf.time_ns[a:end], end - a, buf.col, env.p_max,
+                env.impact_speed, env.y_overtravel, self.stroke, self.p_min,
+                self.stroke_events, self.u_max, self.state, self.max_speed, self.prev_c,
+                self.prev_v, self.counts) == CLEAN:
             return
+        if (a, end) != (0, buf.rows):
+            buf = buf.window(a, end)
         self._store()
         try:
             _check_envelope(buf, env, self.arm, self.act)
