@@ -51,14 +51,16 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 KERNEL_MODULES = ("_jit.py", "_mjc.py", "_loop.py", "actuators.py", "controller.py",
                   "friction.py", "hydraulics.py", "trajectory.py")
 
-#: what the first compile takes (one core): measured 18-20 s, on a 2-core machine, of the
-#: 25 s of a first ``hydrocascade experiment paper`` on a fresh install
-COMPILE_SECONDS = 20
+#: what the first compile takes (one core): ``hydrocascade simulate --duration 0.1`` with
+#: an empty cache took 69 s and 92 s on the 2-core development machine on 2026-12-24
+#: (``python scripts/benchmark.py``'s cold start-up; 18-20 s a week earlier, before the
+#: second-order plant and the stability monitor, on a machine then twice as fast)
+COMPILE_TIME = "1-1.5 min"
 #: the kernel whose compile is the first run's wait: the compiled loop, which compiles every
 #: kernel it calls (a few small kernels called from Python compile in well under a second)
 NOTICE_KERNEL = f"{__name__.rsplit('.', 1)[0]}._loop.run_steps"
 #: the line on stderr when numba starts compiling :data:`NOTICE_KERNEL`
-COMPILE_NOTICE = (f"compiling hydrocascade's kernels once (about {COMPILE_SECONDS} s on a "
+COMPILE_NOTICE = (f"compiling hydrocascade's kernels once ({COMPILE_TIME} on a "
                   "2-core machine; later runs start at once)")
 
 
