@@ -44,7 +44,8 @@ from ._jit import HAVE_NUMBA
 
 __all__ = ["FNS", "F_STEP1", "F_STEP2", "F_FWDPOSITION", "F_FWDVELOCITY", "F_COMVEL", "F_RNE",
            "F_FULLM", "F_SOLVEM", "call_md", "call_md_int_ptr", "call_md_ptr",
-           "call_md_ptr_ptr_int", "jit_enabled", "apply_timer_setting", "timers_on"]
+           "call_md_ptr_ptr_int", "jit_enabled", "apply_timer_setting", "timers_on",
+           "timers_off_unless_set"]
 
 _NAMES = ("mj_step1", "mj_step2", "mj_fwdPosition", "mj_fwdVelocity", "mj_comVel", "mj_rne",
           "mj_fullM", "mj_step", "mj_kinematics", "mj_comPos", "mj_tendon", "mj_transmission",
@@ -102,6 +103,13 @@ def apply_timer_setting() -> bool:
         raise ValueError(f"{TIMERS_ENV}={value!r}: allowed 0 (MuJoCo's profiling timers "
                          "off), 1 (on) or unset (as the bindings have them)")
     return timers_on()
+
+
+def timers_off_unless_set() -> bool:
+    """As the ``hydrocascade`` command has them: ``HYDROCASCADE_MUJOCO_TIMERS`` set to 0
+    unless it is set, then applied (:func:`apply_timer_setting`); whether they run."""
+    os.environ.setdefault(TIMERS_ENV, "0")
+    return apply_timer_setting()
 
 
 apply_timer_setting()

@@ -113,10 +113,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--out", help="write the figures as JSON here")
     a = ap.parse_args(argv)
-    # MuJoCo's profiling timers as the hydrocascade command has them (off unless set)
-    os.environ.setdefault("HYDROCASCADE_MUJOCO_TIMERS", "0")
-    from hydrocascade._mjc import apply_timer_setting
-    apply_timer_setting()
+    from hydrocascade._mjc import timers_off_unless_set
+    timers_off_unless_set()  # MuJoCo's profiling timers as the hydrocascade command has them
     import hydrocascade
 
     res = {"package": os.path.dirname(hydrocascade.__file__),

@@ -189,10 +189,8 @@ def main(argv=None) -> int:
     p.add_argument("--parts", action="store_true", help="also the MCAP writer's steps")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     a = p.parse_args(argv)
-    # MuJoCo's profiling timers as the hydrocascade command has them (off unless set)
-    os.environ.setdefault("HYDROCASCADE_MUJOCO_TIMERS", "0")
-    from hydrocascade._mjc import apply_timer_setting
-    apply_timer_setting()
+    from hydrocascade._mjc import timers_off_unless_set
+    timers_off_unless_set()  # MuJoCo's profiling timers as the hydrocascade command has them
     if not sys.platform.startswith("linux"):
         print("log_cost.py reads per-thread CPU from /proc: Linux only", file=sys.stderr)
         return 2
