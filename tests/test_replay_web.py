@@ -116,19 +116,26 @@ _CHROMIUM_FLAGS = [
 ]
 
 
-def _screenshot(url: str, out: Path, budget_ms: int, timeout_s: float = 240.0) -> Path:
-    """One-shot ``chromium --screenshot`` after ``budget_ms`` of virtual time."""
-    with tempfile.TemporaryDirectory(prefix="hc-chromium-") as profile:
-        cmd = [CHROMIUM, *_CHROMIUM_FLAGS, f"--virtual-time-budget={budget_ms}",
-               f"--user-data-dir={profile}", f"--screenshot={out}", url]
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, start_new_session=True)
-        try:
-            proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            pytest.fail(f"chromium took more than {timeout_s} s for {url}")
-        finally:
-            _kill_group(proc)
+def _screenshot(url: str, out: Path, budget_ms: int, timeout_s: float = 240.0,
+                attempts: int = 2) -> Path:
+    """One-shot ``chromium --screenshot`` after ``budget_ms`` of virtual time. A headless
+    chromium now and then never exits (even for about:blank, which takes 2 s): after
+    ``timeout_s`` it is killed and started afresh, ``attempts`` times in all."""
+    for attempt in range(1, attempts + 1):
+        with tempfile.TemporaryDirectory(prefix="hc-chromium-") as profile:
+            cmd = [CHROMIUM, *_CHROMIUM_FLAGS, f"--virtual-time-budget={budget_ms}",
+                   f"--user-data-dir={profile}", f"--screenshot={out}", url]
+            proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.DEVNULL, start_new_session=True)
+            try:
+                proc.wait(timeout=timeout_s)
+                break
+            except subprocess.TimeoutExpired:
+                if attempt == attempts:
+                    pytest.fail(f"chromium took more than {timeout_s} s for {url}, "
+                                f"{attempts} times")
+            finally:
+                _kill_group(proc)
     assert out.is_file() and out.stat().st_size > 0, f"chromium wrote no screenshot of {url}"
     return out
 
