@@ -39,6 +39,8 @@ import hashlib
 import os
 import sys
 
+import numpy as np
+
 try:  # pragma: no cover - exercised implicitly
     from numba import njit as _njit
 
@@ -419,6 +421,56 @@ def is_compiled_kernel(fn) -> bool:
     return hasattr(fn, "py_func") and hasattr(fn, "compile")
 
 
+#: numba type of an argument by its :func:`_type_key` (:func:`argument_type`)
+_TYPES: dict = {}
+_TYPES_MAX = 256
+_INT64 = (-(1 << 63), 1 << 63)
+
+
+def _type_key(v):
+    """What numba's ``typeof`` of ``v`` depends on, for numpy arrays, numbers and (named)
+    tuples of them: the array's class, dtype, dimensions, layout, writability and alignment;
+    the number's class (and whether an int fits int64); the tuple's class and items.
+    ``None`` for anything else (typed afresh every time)."""
+    t = type(v)
+    if t is np.ndarray:
+        f = v.flags
+        return (t, v.dtype, v.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    if t is float or t is bool:
+        return t
+    if t is int:
+        return (t, _INT64[0] <= v < _INT64[1])
+    if isinstance(v, tuple):
+        items = []
+        for x in v:
+            k = _type_key(x)
+            if k is None:
+                return None
+            items.append(k)
+        return (t, tuple(items))
+    if isinstance(v, np.generic):
+        return (t, v.dtype)
+    return None
+
+
+def argument_type(fn, value):
+    """numba's type of the argument ``value`` of the compiled ``fn``
+    (``fn.typeof_pyval``), remembered by what it depends on (:func:`_type_key`): the
+    records of a run hold a hundred arrays, which numba types in Python (about 2.5 ms for
+    the cascade controller's), and every run of a process passes records of the same
+    types. The same type as ``fn.typeof_pyval(value)``, always."""
+    key = _type_key(value)
+    if key is None:
+        return fn.typeof_pyval(value)
+    ty = _TYPES.get(key)
+    if ty is None:
+        ty = fn.typeof_pyval(value)
+        if len(_TYPES) >= _TYPES_MAX:
+            _TYPES.clear()
+        _TYPES[key] = ty
+    return ty
+
+
 class Specialised:
     """``fn`` called through the entry point of its compilation for the types of the first
     call's arguments (loaded from the cache, or compiled, as a call would); every later
@@ -438,7 +490,7 @@ class Specialised:
         if entry is None:
             fn = self.fn
             if is_compiled_kernel(fn) and jit_enabled():
-                fn = fn.compile(tuple(fn.typeof_pyval(a) for a in args))
+                fn = fn.compile(tuple(argument_type(fn, a) for a in args))
             entry = self._entry = fn
         return entry(*args)
 

@@ -20,7 +20,8 @@ name. From MuJoCo (after ``mj_step1`` / ``mj_forward``):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import mujoco
@@ -282,7 +283,9 @@ class ArmModel:
     """A compiled arm with the indices hydrocascade needs (no simulation state)."""
 
     model: mujoco.MjModel
-    xml: str
+    #: the MjSpec it was compiled from (its MJCF, :attr:`xml`, is written when first asked
+    #: for: a run without logs never needs it)
+    spec: mujoco.MjSpec = field(repr=False, compare=False)
     joint_names: tuple[str, ...]
     cylinder_names: tuple[str, ...]
     qpos_adr: np.ndarray  # (n_joints,) int
@@ -292,6 +295,11 @@ class ArmModel:
     stroke: np.ndarray  # (n_cyl,) m
     sites: tuple[tuple[str, str], ...] = ()  # (base pivot, rod eye) site of each cylinder
     joint_kinds: tuple[str, ...] = ()  # "hinge" (rad) or "slide" (m) per joint
+
+    @cached_property
+    def xml(self) -> str:
+        """The compiled arm's MJCF (``MjSpec.to_xml``), as the logs attach it."""
+        return self.spec.to_xml()
 
     @property
     def n_joints(self) -> int:
@@ -348,7 +356,7 @@ def build_model(cfg: Config) -> ArmModel:
     l_min = np.array([model.tendon_range[int(model.actuator(c).trnid[0]), 0] for c in cyls])
     slide = int(mujoco.mjtJoint.mjJNT_SLIDE)
     kinds = tuple("slide" if int(model.joint(j).type[0]) == slide else "hinge" for j in joints)
-    return ArmModel(model=model, xml=spec.to_xml(), joint_names=joints, cylinder_names=cyls,
+    return ArmModel(model=model, spec=spec, joint_names=joints, cylinder_names=cyls,
                     qpos_adr=qpos_adr, dof_adr=dof_adr, actuator_ids=act, l_min=l_min,
                     stroke=strokes, sites=tuple(sites), joint_kinds=kinds)
 

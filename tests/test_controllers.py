@@ -134,6 +134,13 @@ BAD_FILES = {
         "    u[0] = w[0]\n"
         "class C(CompiledController):\n    def __init__(self, ctx):\n"
         "        self.compiled = Compiled(upd, R(np.zeros(1)))\n"),
+    "dict_record.py": (
+        "import numpy as np\nfrom typing import NamedTuple\n"
+        "from hydrocascade.controllers import Compiled, CompiledController, kernel\n"
+        "class R(NamedTuple):\n    k: np.ndarray\n    table: object\n"
+        "@kernel\ndef upd(t, meas, rec, u):\n    u[0] = rec.k[0]\n"
+        "class C(CompiledController):\n    def __init__(self, ctx):\n"
+        "        self.compiled = Compiled(upd, R(np.zeros(1), {'gain': 1.0}))\n"),
 }
 
 BAD = [
@@ -152,6 +159,9 @@ BAD = [
     ("'alloc_hot_kernel.py:C'", ["alloc_hot_kernel.py"], 2,
      ["controller 'alloc_hot_kernel.py:C'", "compiled.update allocates an array",
       "@hot_kernel", "@kernel"]),
+    ("'dict_record.py:C'", ["dict_record.py"], 2,
+     ["controller 'dict_record.py:C'", "compiled.record cannot be passed to a compiled kernel",
+      "NamedTuple of numpy arrays"]),
     ("'three.py:C'", ["three.py"], 3, ["controller 'three.py:C'", "3 valve command(s)",
                                        "expected 1", "cylinder1"]),
     ("'nan.py:C'", ["nan.py"], 3, ["controller 'nan.py:C'", "non-finite valve command"]),

@@ -263,7 +263,7 @@ def _check_compiled(ctrl, name: str, nj: int, nc: int) -> Compiled | None:
         else:
             raise ConfigError(f"controller {name}: compiled = {c!r}: expected "
                               "Compiled(update, record, probe=None)")
-    from .._jit import is_compiled_kernel, jit_enabled
+    from .._jit import argument_type, is_compiled_kernel, jit_enabled
 
     for what in ("update", "probe"):
         fn = getattr(c, what)
@@ -290,16 +290,22 @@ def _check_compiled(ctrl, name: str, nj: int, nc: int) -> Compiled | None:
         value = getattr(c, what)
         if value is None:
             continue
-        try:
-            types[what] = numba.typeof(value)
-        except ValueError as e:
+        ty = argument_type(c.update, value)
+        if ty == numba.types.pyobject:  # what numba cannot type: say why
+            try:
+                numba.typeof(value)
+                why = ""
+            except ValueError as e:
+                why = f" ({e})"
             raise ConfigError(f"controller {name}: compiled.{what} cannot be passed to a "
-                              f"compiled kernel ({e}); use a NamedTuple of numpy arrays and "
-                              "numbers") from None
+                              f"compiled kernel{why}; use a NamedTuple of numpy arrays and "
+                              "numbers")
+        types[what] = ty
     f64 = numba.float64
-    sigs = [("update", (f64, numba.typeof(meas), types["record"], numba.typeof(np.zeros(nc))))]
+    sigs = [("update", (f64, argument_type(c.update, meas), types["record"],
+                        argument_type(c.update, np.zeros(nc))))]
     if c.probe is not None:
-        sigs.append(("probe", (f64, numba.typeof(truth),
+        sigs.append(("probe", (f64, argument_type(c.probe, truth),
                                types.get("probe_record", types["record"]))))
     for what, sig in sigs:
         try:
