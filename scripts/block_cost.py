@@ -8,7 +8,9 @@ and the loop is called again. This measures, for the paper experiment without lo
   block: their difference is the Python per block, spread over the steps;
 * the metrics of one block (``MetricsAccumulator.update`` on the blocks of a 6 s run);
 * one call of the compiled loop that returns at once, through numba's dispatcher and
-  through the entry point of its compilation for the run's argument types.
+  through the entry point of its compilation for the run's argument types;
+* a run's set-up: ``Simulation(cfg)``, and the numba types of the loop's arguments as
+  numba finds them and as the run finds them (remembered, ``hydrocascade._jit.argument_type``).
 
 Medians and minima over interleaved repeats (the machine's other jobs move single runs by
 tens of percent). Another checkout: run it with that checkout first on PYTHONPATH::
@@ -108,6 +110,53 @@ def _loop_call(calls: int) -> dict:
     return out
 
 
+def _setup(repeats: int) -> dict:
+    """CPU time of ``Simulation(cfg)`` and of the numba types of one run's loop arguments."""
+    import hydrocascade._jit as jit
+    import hydrocascade.sim as sim_mod
+    from hydrocascade.config import load_config
+
+    argument_type = getattr(jit, "argument_type", None)  # None: a checkout from before it
+
+    cfg = load_config(None, [])
+    sim_mod.Simulation(cfg)
+    build = []
+    for _ in range(repeats):
+        c0 = time.thread_time()
+        sim_mod.Simulation(cfg)
+        build.append(time.thread_time() - c0)
+    seen: dict = {}
+    original = sim_mod.loop_for
+
+    def capturing(update):
+        fn = original(update)
+
+        def call(*args):
+            seen["fn"], seen["args"] = fn, args
+            return fn(*args)
+        return call
+
+    sim_mod.loop_for = capturing
+    try:
+        sim_mod.Simulation(load_config(None, ["simulation.duration=0.2"])).run(pipeline=False)
+    finally:
+        sim_mod.loop_for = original
+    fn, args = seen["fn"], seen["args"]
+    out = {"simulation_ms": 1e3 * statistics.median(build)}
+    if hasattr(fn, "typeof_pyval"):
+        ways = [("loop_argument_types_numba_ms", fn.typeof_pyval)]
+        if argument_type is not None:
+            ways.append(("loop_argument_types_remembered_ms", lambda a: argument_type(fn, a)))
+        for name, typ in ways:
+            ts = []
+            for _ in range(repeats):
+                c0 = time.thread_time()
+                tuple(typ(a) for a in args)
+                ts.append(time.thread_time() - c0)
+            out[name] = 1e3 * statistics.median(ts)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=9)
@@ -121,7 +170,8 @@ def main(argv=None) -> int:
            "load_average": os.getloadavg()[0],
            "loop": _loop_per_step(a.repeats),
            "metrics_us_per_block": _metrics_per_block(a.repeats),
-           "loop_call": _loop_call(300)}
+           "loop_call": _loop_call(300),
+           "setup": _setup(a.repeats)}
     res["load_average_after"] = os.getloadavg()[0]
     text = json.dumps(res, indent=2)
     print(text)

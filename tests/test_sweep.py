@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from hydrocascade.cli import main
-from hydrocascade.config import ConfigError, load_config
+from hydrocascade.config import ConfigError, load_config, to_toml
 from hydrocascade.studies import load_study_text, read_results, run_study
 
 pa = pytest.importorskip("pyarrow", reason="pyarrow is needed for the results table")
@@ -310,12 +310,28 @@ def _ray():
     return _r
 
 
-def test_ray_equals_local(local_run, tmp_path):
+def test_ray_equals_local(local_run, tmp_path, monkeypatch):
     r = _ray()
     _, out_local, _ = local_run
+    # the cluster's workers start without the variable (as on a cluster of other machines)
+    monkeypatch.delenv("HYDROCASCADE_MUJOCO_TIMERS", raising=False)
     r.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
            _node_ip_address="127.0.0.1")
     try:
+        # a sample's Ray worker runs with MuJoCo's timers as the driver has them (default
+        # off, as the local pool's workers): what run_sample itself sets from its task
+        from hydrocascade.studies.execution import run_sample
+
+        @r.remote
+        def timers_after(task):
+            from hydrocascade import _mjc
+
+            return run_sample(task)["status"], _mjc.timers_on()
+
+        task = {"index": 0, "config_toml": to_toml(load_config(None, [
+            "simulation.duration=0.05"])), "logs": "none", "gain_conditions": False}
+        assert r.get(timers_after.remote({**task, "mujoco_timers": "0"})) == ("ok", False)
+        assert r.get(timers_after.remote(task)) == ("ok", False)
         out = tmp_path / "ray"
         res = run_study(load_study_text(SPEC), out, backend="ray", jobs=2, progress=False)
         assert res.ran == 4

@@ -129,7 +129,10 @@ def run_sample(task: dict) -> dict:
 
     ``task``: index, config_toml, logs ("none" | "summary" | "mcap" | "full"), run_dir (written
     in place) or return_files (the run directory's files come back as bytes, for
-    cluster nodes that do not share the driver's disk), gain_conditions.
+    cluster nodes that do not share the driver's disk), gain_conditions, and optionally
+    mujoco_timers: ``HYDROCASCADE_MUJOCO_TIMERS`` for a worker whose own environment
+    does not set it (a Ray worker, which need not inherit the driver's; default 0, as
+    the local pool's workers have it: :mod:`hydrocascade._mjc`).
 
     The row is a function of the configuration alone: what a worker remembers between
     samples (the reference kinematics of the gain conditions and whether the reference
@@ -138,6 +141,11 @@ def run_sample(task: dict) -> dict:
     are kept of the run's history (:class:`hydrocascade.analysis.HistoryRecorder`).
     """
     os.environ["HYDROCASCADE_PIPELINE"] = "0"  # one thread per worker: the cores run others
+    from .. import _mjc
+
+    # a worker runs simulations only: MuJoCo's profiling timers off unless chosen
+    os.environ.setdefault(_mjc.TIMERS_ENV, task.get("mujoco_timers", "0"))
+    _mjc.apply_timer_setting()
     from ..analysis import HistoryRecorder
     from ..config import load_config_text
     from ..runner import run_to_directory
@@ -408,8 +416,13 @@ def _run_study(study, out, samples, fp, done, backend, jobs, address, logs, forc
         rd = None
         if logs != "none" and not (backend == "ray" and address):
             rd = str((out / "runs" / f"{s.index:05d}").absolute())
-        return {"index": s.index, "config_toml": s.config_toml, "logs": logs, "run_dir": rd,
-                "gain_conditions": study.gain_conditions}
+        t = {"index": s.index, "config_toml": s.config_toml, "logs": logs, "run_dir": rd,
+             "gain_conditions": study.gain_conditions}
+        if backend == "ray":  # its workers need not have this process's environment
+            from .._mjc import TIMERS_ENV
+
+            t["mujoco_timers"] = os.environ.get(TIMERS_ENV) or "0"
+        return t
 
     def accept(row: dict) -> None:
         s = samples[row["sample"]]
