@@ -69,10 +69,9 @@ def _metrics_per_block(repeats: int) -> float:
     return 1e6 * min(best)
 
 
-def _loop_call(calls: int) -> dict:
-    """One call of the compiled loop that returns at once (its clock at the end)."""
+def _loop_and_arguments():
+    """The compiled loop of a short paper run and the arguments of its last call."""
     import hydrocascade.sim as sim_mod
-    from hydrocascade._loop import PH_STEP1
     from hydrocascade.config import load_config
 
     seen: dict = {}
@@ -91,7 +90,15 @@ def _loop_call(calls: int) -> dict:
         sim_mod.Simulation(load_config(None, ["simulation.duration=0.2"])).run(pipeline=False)
     finally:
         sim_mod.loop_for = original
-    fn, args = seen["fn"], list(seen["args"])
+    return seen["fn"], seen["args"]
+
+
+def _loop_call(calls: int) -> dict:
+    """One call of the compiled loop that returns at once (its clock at the end)."""
+    from hydrocascade._loop import PH_STEP1
+
+    fn, args = _loop_and_arguments()
+    args = list(args)
     args[1] = PH_STEP1
     args[4] = args[4]._replace(n_steps=0)  # the run is over: the loop returns DONE at once
 
@@ -125,23 +132,7 @@ def _setup(repeats: int) -> dict:
         c0 = time.thread_time()
         sim_mod.Simulation(cfg)
         build.append(time.thread_time() - c0)
-    seen: dict = {}
-    original = sim_mod.loop_for
-
-    def capturing(update):
-        fn = original(update)
-
-        def call(*args):
-            seen["fn"], seen["args"] = fn, args
-            return fn(*args)
-        return call
-
-    sim_mod.loop_for = capturing
-    try:
-        sim_mod.Simulation(load_config(None, ["simulation.duration=0.2"])).run(pipeline=False)
-    finally:
-        sim_mod.loop_for = original
-    fn, args = seen["fn"], seen["args"]
+    fn, args = _loop_and_arguments()
     out = {"simulation_ms": 1e3 * statistics.median(build)}
     if hasattr(fn, "typeof_pyval"):
         ways = [("loop_argument_types_numba_ms", fn.typeof_pyval)]
