@@ -610,6 +610,46 @@ def cold(configs, limit: int = 4) -> list:
     return [cfg for kind, cfg in _run_kinds(configs, limit).items() if not _is_warm(kind)]
 
 
+class _ValvesHeld:
+    """A controller in plain Python that holds every valve at 0 V: the one
+    :func:`warm_up_logs` builds its runs with, so that they compile no controller kernel."""
+
+    def __init__(self, ctx):
+        self._u = np.zeros(len(ctx.cylinder_names))
+
+    def reset(self, t, meas):
+        pass
+
+    def update(self, t, meas):
+        return self._u
+
+
+def warm_up_logs(configs, limit: int = 4) -> int:
+    """Compile (or load) the kernels that take the log blocks of the runs of ``configs``
+    (:meth:`hydrocascade.sim.Simulation.compile_log_kernels`: the envelope checks and the
+    MCAP encoder), one run of each kind at most ``limit``, built with a controller in
+    plain Python: no controller kernel and no loop is compiled. A process beside
+    :func:`warm_up` runs it on a cold cache (:func:`hydrocascade.batch.process_pool`), so
+    that the first compile uses two cores (those kernels are about a fifth of it).
+    Returns the number of runs it compiled for; errors are left to the real runs."""
+    if not jit_enabled():
+        return 0
+    import dataclasses
+
+    from .sim import Simulation
+
+    n = 0
+    for cfg in _run_kinds(configs, limit).values():
+        try:
+            held = dataclasses.replace(cfg, controller=dataclasses.replace(
+                cfg.controller, kind=f"{__name__}:_ValvesHeld", params={}))
+            Simulation(held).compile_log_kernels()
+        except Exception:  # noqa: BLE001 - the real run reports it
+            continue
+        n += 1
+    return n
+
+
 def warm_up(configs, limit: int = 4, load: bool = False, logs: bool = True) -> int:
     """Compile (or load from numba's cache) in this process every kernel the runs use.
 

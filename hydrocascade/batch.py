@@ -109,6 +109,41 @@ def _gated_init(ready, initializer, initargs) -> None:
         initializer(*initargs)
 
 
+def _log_kernels_beside(ctx, todo: list, logs: bool):
+    """A process of ``ctx`` that compiles the log side's kernels of the cold runs ``todo``
+    (:func:`hydrocascade._jit.warm_up_logs`) while this one compiles the controller's and
+    the loop's; None when there is nothing to compile, no log, or one core."""
+    if not todo or not logs or (os.cpu_count() or 1) < 2:
+        return None
+    p = ctx.Process(target=_warm_logs, args=(todo,), name="hydrocascade-warm-logs",
+                    daemon=True)
+    p.start()
+    return p
+
+
+def _warm_logs(todo: list) -> None:
+    # a forked helper starts with its parent's handlers: ended by SIGTERM (_stop) at once,
+    # Ctrl-C left to the parent (it reaches the whole process group)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from ._jit import warm_up_logs
+
+    warm_up_logs(todo)
+
+
+def _stop(helper) -> None:
+    """End the helper of :func:`_log_kernels_beside` once this process's warm-up is done:
+    by then this process has the kernels it was compiling. numba writes each cache file
+    under a temporary name and renames it, so a helper ended in the middle of one leaves
+    nothing that a later load would read (at most that temporary file)."""
+    if helper is None:
+        return
+    helper.join(timeout=0)
+    if helper.is_alive():
+        helper.terminate()
+    helper.join()
+
+
 def process_pool(workers: int, warm: Config | Iterable[Config] | None = None, *,
                  mp_context=None, initializer: Callable | None = None,
                  initargs: tuple = (), logs: bool = True) -> ProcessPoolExecutor:
@@ -121,7 +156,9 @@ def process_pool(workers: int, warm: Config | Iterable[Config] | None = None, *,
     before its ``initializer`` and first task, then loads the kernels from numba's cache.
     Every worker simulates on one thread (``HYDROCASCADE_PIPELINE=0``: the pipelined loop
     of :meth:`hydrocascade.sim.Simulation.run` is off, the other cores run the others).
-    With a warm cache the workers start at once. With the ``fork`` start method the
+    On a cold cache, with two cores or more and runs that write logs, a second process
+    compiles the log side's kernels meanwhile (:func:`_log_kernels_beside`). With a warm
+    cache the workers start at once. With the ``fork`` start method the
     kernels of every kind of run in ``warm`` are compiled or loaded here first, with no
     thread running, and the workers are forked at once (before this returns) from this
     process with the kernels in memory (``logs`` false: runs that write no logs, for which
@@ -133,19 +170,26 @@ def process_pool(workers: int, warm: Config | Iterable[Config] | None = None, *,
     ctx = mp_context or default_context()
     ready = None
     fork = ctx.get_start_method() == "fork"
+    todo = cold(warm) if warm is not None and workers >= 2 else []
     if fork:
         from . import sim  # noqa: F401 - imported once here, not in every worker
 
         if warm is not None:
-            warm_up(warm, load=True, logs=logs)
-    todo = cold(warm) if warm is not None and workers >= 2 and not fork else []
+            helper = _log_kernels_beside(ctx, todo, logs)
+            try:
+                warm_up(warm, load=True, logs=logs)
+            finally:
+                _stop(helper)
+        todo = []
     if todo:
         ready = ctx.Event()
+        helper = _log_kernels_beside(ctx, todo, logs)
 
         def run() -> None:
             try:
                 warm_up(todo)
             finally:
+                _stop(helper)
                 ready.set()
 
         threading.Thread(target=run, name="hydrocascade-warm-up", daemon=True).start()

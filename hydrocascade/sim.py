@@ -279,6 +279,38 @@ class Simulation:
                          d.moment_colind, np.zeros(self.n_j), np.zeros(self.n_c),
                          d.qfrc_bias, d.qfrc_constraint)
 
+    def compile_log_kernels(self) -> None:
+        """Compile (or load from numba's cache) the kernels that take this run's log blocks
+        (the envelope checks, the MCAP encoder and its scene) for their argument types, on
+        a block of two rows of zeros: nothing is simulated, and the controller and the
+        loop are not needed. Their argument types are those of any run with this rig
+        (arrays of the same dtypes, dimensions and layout, whatever the controller's
+        telemetry), so a process that compiles them for a run built with another
+        controller leaves them in the cache for this one
+        (:func:`hydrocascade._jit.warm_up_logs`). The metrics' kernel is left out: its
+        arguments include views of the controller's telemetry."""
+        import tempfile
+        from pathlib import Path
+
+        from .recorders.mcap_log import McapRecorder
+
+        m = self.m
+        buf = _LogBuffer(2, self.n_j, self.n_c, m.nbody, m.nsite, self.fields)
+        buf.rows = 2
+        buf.time_ns[:] = (0, int(round(self.log_every * self.dt * 1e9)))
+        buf.poses["body_xquat"][..., 0] = 1.0
+        _BlockChecker(self.envelope, self.arm, self.actuators, {}).check(buf, 2)
+        with tempfile.TemporaryDirectory(prefix="hydrocascade-warm-") as d:
+            rec = McapRecorder(Path(d) / "warm.mcap")
+            rec.open(self.run_info())
+            try:
+                # two blocks: the first carries the scene's links, the next none
+                for _ in range(2):
+                    rec.write(buf.block())
+                    buf.time_ns += 2 * buf.time_ns[1]
+            finally:
+                rec.close("ok", None)
+
     def run_info(self, scenario: str | None = None) -> RunInfo:
         arm = self.arm
         return RunInfo(

@@ -15,6 +15,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -222,3 +223,90 @@ def test_kernels_are_cached_by_version_and_fall_back_when_it_cannot_be_written(t
     # a function outside the package is left to numba
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "c"))
     assert shared.from_function(_run, __file__) is None
+
+
+def test_the_log_kernels_compile_beside_for_the_types_of_a_real_run(tmp_path):
+    """What the pool's helper compiles on a cold cache, while the pool's process compiles the
+    controller and the loop (hydrocascade._jit.warm_up_logs, with a controller in plain
+    Python and blocks of zeros), is the log side's kernels for the very argument types of
+    the warm-up and of a real logged run: after it, they add no signature to a log-side
+    kernel (so their process finds in the cache what the helper put there), and it adds
+    none to any kernel after them (it compiles nothing they do not use)."""
+    if not HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    script = tmp_path / "sigs.py"
+    script.write_text(textwrap.dedent('''
+        import json, sys, tempfile
+        from pathlib import Path
+        from numba.core.dispatcher import Dispatcher
+        from hydrocascade import _jit
+        from hydrocascade.config import load_config
+        from hydrocascade.runner import run_to_directory
+
+        def signatures():
+            out = {}
+            for name, mod in list(sys.modules.items()):
+                if name.split(".")[0] == "hydrocascade":
+                    for k, v in vars(mod).items():
+                        if isinstance(v, Dispatcher):
+                            out[f"{name}.{k}"] = {str(s) for s in v.signatures}
+            return out
+
+        def added(before, after, which=lambda k: True):
+            return {k: sorted(v - before.get(k, set())) for k, v in after.items()
+                    if which(k) and v - before.get(k, set())}
+
+        log_side = lambda k: any(m in k for m in ("mcap_log", "foxglove_scene", "_blockstats"))
+        cfg = load_config(None, ["simulation.duration=0.05"])
+        if sys.argv[1] == "helper first":
+            n = _jit.warm_up_logs([cfg])
+            before = signatures()
+            _jit.warm_up([cfg], load=True)
+            with tempfile.TemporaryDirectory() as d:
+                run_to_directory(cfg, Path(d) / "run", rerun=False)
+            after = signatures()
+            new = added(before, after, log_side)
+        else:
+            _jit.warm_up([cfg], load=True)
+            with tempfile.TemporaryDirectory() as d:
+                run_to_directory(cfg, Path(d) / "run", rerun=False)
+            before = signatures()
+            n = _jit.warm_up_logs([cfg])
+            after = signatures()
+            new = added(before, after)
+        print(json.dumps({"runs": n, "new": new,
+                          "used": sorted(k for k, v in after.items() if v and log_side(k))}))
+    '''))
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_DISABLE_JIT"}
+    for order in ("helper first", "helper last"):
+        r = subprocess.run([sys.executable, str(script), order], capture_output=True,
+                           text=True, timeout=600, env=env)
+        assert r.returncode == 0, r.stderr
+        got = json.loads(r.stdout.strip().splitlines()[-1])
+        assert got["runs"] == 1, order
+        assert got["new"] == {}, (order, got["new"])
+        for kernel in ("hydrocascade.recorders.mcap_log._encode_rows",
+                       "hydrocascade.recorders.foxglove_scene._encode_samples",
+                       "hydrocascade._blockstats.block_check"):
+            assert kernel in got["used"], (order, kernel)
+
+
+def test_the_pools_helper_runs_only_for_a_cold_logged_start_and_is_ended():
+    import multiprocessing as mp
+
+    from hydrocascade import batch
+    from hydrocascade.config import load_config
+
+    ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+    cfg = load_config(None, ["simulation.duration=0.05"])
+    assert batch._log_kernels_beside(ctx, [], True) is None  # nothing cold
+    assert batch._log_kernels_beside(ctx, [cfg], False) is None  # runs without logs
+    helper = batch._log_kernels_beside(ctx, [cfg], True)  # loads them: the cache is warm
+    assert helper is not None
+    helper.join(120)
+    assert helper.exitcode == 0
+    batch._stop(helper)
+    slow = ctx.Process(target=time.sleep, args=(60,), daemon=True)
+    slow.start()
+    batch._stop(slow)  # a helper still at work when the warm-up is done is ended
+    assert not slow.is_alive()
