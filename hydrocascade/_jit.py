@@ -665,10 +665,6 @@ def warm_up(configs, limit: int = 4, load: bool = False, logs: bool = True) -> i
     """
     if not jit_enabled():
         return 0
-    import tempfile
-    from pathlib import Path
-
-    from .recorders.mcap_log import McapRecorder
     from .sim import Simulation
 
     n = 0
@@ -683,13 +679,8 @@ def warm_up(configs, limit: int = 4, load: bool = False, logs: bool = True) -> i
                 sim.run([], pipeline=False, block_size=2)
                 n += 1
                 continue
-            with tempfile.TemporaryDirectory(prefix="hydrocascade-warm-") as d:
-                rec = McapRecorder(Path(d) / "warm.mcap")
-                rec.open(sim.run_info())
-                try:
-                    sim.run([rec], pipeline=False, block_size=2)
-                finally:
-                    rec.close("ok", None)
+            with sim.scratch_mcap() as rec:
+                sim.run([rec], pipeline=False, block_size=2)
         except Exception:  # noqa: BLE001 - the real run reports it
             continue
         n += 1

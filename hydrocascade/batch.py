@@ -170,17 +170,17 @@ def process_pool(workers: int, warm: Config | Iterable[Config] | None = None, *,
     ctx = mp_context or default_context()
     ready = None
     fork = ctx.get_start_method() == "fork"
-    todo = cold(warm) if warm is not None and workers >= 2 else []
     if fork:
         from . import sim  # noqa: F401 - imported once here, not in every worker
 
         if warm is not None:
-            helper = _log_kernels_beside(ctx, todo, logs)
+            helper = _log_kernels_beside(ctx, cold(warm) if logs and workers >= 2 else [],
+                                         logs)
             try:
                 warm_up(warm, load=True, logs=logs)
             finally:
                 _stop(helper)
-        todo = []
+    todo = cold(warm) if warm is not None and workers >= 2 and not fork else []
     if todo:
         ready = ctx.Event()
         helper = _log_kernels_beside(ctx, todo, logs)

@@ -36,6 +36,7 @@ t = k dt, k the step index (docs/performance.md).
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import math
 import os
@@ -289,25 +290,32 @@ class Simulation:
         controller leaves them in the cache for this one
         (:func:`hydrocascade._jit.warm_up_logs`). The metrics' kernel is left out: its
         arguments include views of the controller's telemetry."""
-        import tempfile
-        from pathlib import Path
-
-        from .recorders.mcap_log import McapRecorder
-
         m = self.m
         buf = _LogBuffer(2, self.n_j, self.n_c, m.nbody, m.nsite, self.fields)
         buf.rows = 2
         buf.time_ns[:] = (0, int(round(self.log_every * self.dt * 1e9)))
         buf.poses["body_xquat"][..., 0] = 1.0
         _BlockChecker(self.envelope, self.arm, self.actuators, {}).check(buf, 2)
+        with self.scratch_mcap() as rec:
+            # two blocks: the first carries the scene's links, the next none
+            for _ in range(2):
+                rec.write(buf.block())
+                buf.time_ns += 2 * buf.time_ns[1]
+
+    @contextlib.contextmanager
+    def scratch_mcap(self):
+        """An MCAP recorder open on this run's info, in a temporary directory that is
+        removed with the file once the recorder is closed (the warm-ups' logs)."""
+        import tempfile
+        from pathlib import Path
+
+        from .recorders.mcap_log import McapRecorder
+
         with tempfile.TemporaryDirectory(prefix="hydrocascade-warm-") as d:
             rec = McapRecorder(Path(d) / "warm.mcap")
             rec.open(self.run_info())
             try:
-                # two blocks: the first carries the scene's links, the next none
-                for _ in range(2):
-                    rec.write(buf.block())
-                    buf.time_ns += 2 * buf.time_ns[1]
+                yield rec
             finally:
                 rec.close("ok", None)
 
