@@ -236,7 +236,7 @@ def run_to_directory(cfg: Config, out: Path, *, mcap: bool = True, rerun: bool =
             if on_start is not None:
                 on_start()
             res = sim.run(recorders, keep_history=keep_history, should_stop=stop.is_set,
-                          progress=progress, block_size=sim.check_rows)
+                          progress=progress)
         except BaseException as e:
             for r in recorders:
                 r.close("diverged", f"internal error: {type(e).__name__}: {e}")

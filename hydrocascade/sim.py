@@ -25,13 +25,13 @@ function of its configuration: ``Simulation(cfg).run()``.
 
 The steps run in one compiled kernel, :func:`hydrocascade._loop.run_steps` (MuJoCo's C
 functions called directly, the plant, the controller's compiled form and the log rows
-compiled in), which returns to Python once per log block (about 0.1 s simulated) for the
-envelope checks, metrics and recorders, and at each controller sample for a controller
-without a compiled form or a sensor model. The controller is whatever ``controller.kind``
-names (:mod:`hydrocascade.controllers`); the loop knows it only by its interface: its
-compiled kernels and record, or its Python ``update``, and its declared telemetry, which
-extends the run's log fields (:func:`hydrocascade.logfields.fields_for`). The clock is
-t = k dt, k the step index (docs/performance.md).
+compiled in), which returns to Python once per log block (1 s simulated) for the envelope
+checks (every 0.1 s of the block), metrics and recorders, and at each controller sample
+for a controller without a compiled form or a sensor model. The controller is whatever
+``controller.kind`` names (:mod:`hydrocascade.controllers`); the loop knows it only by its
+interface: its compiled kernels and record, or its Python ``update``, and its declared
+telemetry, which extends the run's log fields (:func:`hydrocascade.logfields.fields_for`).
+The clock is t = k dt, k the step index (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -154,11 +154,11 @@ class _Envelope:
         events["end_stop_max_speed"] = self.max_speed
 
 
-#: the check blocks in one block of a run that streams its log to no one
-#: (``Simulation.run`` without recorders or callbacks, the samples of a study without
-#: logs): the same checks at the same rows, the Python between two blocks paid a tenth
-#: as often
-UNRECORDED_BLOCKS = 10
+#: the check blocks in one block of a run (:meth:`Simulation.run`'s default, with or
+#: without recorders): the same checks at the same rows as blocks of one check block, and
+#: the Python between two blocks, the recorders' hand-offs and their per-block work paid a
+#: tenth as often (docs/performance.md)
+CHECKS_PER_BLOCK = 10
 
 
 def check_block_rows(cfg: Config) -> int:
@@ -338,13 +338,13 @@ class Simulation:
             block_size: int | None = None, pipeline: bool | None = None) -> RunResult:
         """Simulate ``simulation.duration`` seconds; hand the log to ``recorders`` in blocks.
 
-        Recorders must already be open. ``block_size``: log rows per block (default: one
-        check block, 0.1 s simulated, :func:`check_block_rows`; :data:`UNRECORDED_BLOCKS`
-        of them for a run without recorders, ``progress`` and ``should_stop``). The run is
-        checked at the end of every check block whatever the block size, so the run
-        (status, reason, t_end, metrics, events, log) is the same for every multiple of
-        it; a block size that is not a multiple is checked block by block. ``should_stop``
-        and ``progress`` are called once per block.
+        Recorders must already be open. ``block_size``: log rows per block (default:
+        :data:`CHECKS_PER_BLOCK` check blocks of 0.1 s, :func:`check_block_rows`: 1 s
+        simulated). The run is checked at the end of every check block whatever the block
+        size, so the run (status, reason, t_end, metrics, events, log) is the same for
+        every multiple of it; a block size that is not a multiple is checked block by
+        block. ``progress`` is called after every block is handed on (the last one too),
+        ``should_stop`` after every block but the last.
 
         ``pipeline`` (default: :func:`pipeline_default`): the next block
         is simulated in a worker thread (the compiled loop releases the GIL) while this
@@ -358,9 +358,8 @@ class Simulation:
         if pipeline is None:
             pipeline = pipeline_default(bool(recorders))
         table = self.fields
-        if block_size is None:  # a run that reports to no one before its end: long blocks
-            quiet = not recorders and progress is None and should_stop is None
-            block_size = self.check_rows * (UNRECORDED_BLOCKS if quiet else 1)
+        if block_size is None:
+            block_size = self.check_rows * CHECKS_PER_BLOCK
         block_size = int(block_size)
         # the rows between two checks: a check block, or the whole block if it holds no
         # whole number of them
@@ -521,6 +520,8 @@ class Simulation:
                     if buf.rows:
                         check(buf)
                         flush(buf)
+                        if progress is not None:
+                            progress(t, cfg.simulation.duration)
                     break
                 check(buf)
                 nw = _warning_count(warn) - warn0

@@ -7,7 +7,7 @@ import pytest
 from same_run import assert_same_run  # tests/same_run.py (pytest puts tests/ on sys.path)
 
 from hydrocascade.config import load_config
-from hydrocascade.sim import UNRECORDED_BLOCKS, Simulation, check_block_rows
+from hydrocascade.sim import CHECKS_PER_BLOCK, Simulation, check_block_rows
 
 # one case per way a run ends: ok, and diverged by each check (at a time inside a check
 # block, so that where the run stops depends on the checks, not on the blocks)
@@ -49,7 +49,7 @@ def test_the_run_is_the_same_for_every_whole_number_of_check_blocks(case):
         assert ref.status == "diverged"
         # it stopped at the end of the check block where it left the envelope
         assert round(ref.t_end * 1000) % rows == rows - 1
-    for size, pipeline in ((3 * rows, False), (UNRECORDED_BLOCKS * rows, True), (None, False)):
+    for size, pipeline in ((3 * rows, False), (CHECKS_PER_BLOCK * rows, True), (None, False)):
         assert_same_run(ref, _run(CASES[case], size, pipeline))
 
 
@@ -70,7 +70,7 @@ def test_a_block_size_that_is_no_whole_number_of_check_blocks_checks_each_block(
     assert_same_run(a, _run(ov, 30, pipeline=True))
 
 
-def test_the_default_block_of_a_run_without_recorders_holds_several_check_blocks(monkeypatch):
+def test_the_default_block_holds_several_check_blocks_with_and_without_recorders(monkeypatch):
     import hydrocascade.sim as sim_mod
 
     sizes = []
@@ -90,9 +90,11 @@ def test_the_default_block_of_a_run_without_recorders_holds_several_check_blocks
         def write(self, block):
             written.append(len(block))
 
-    recorded = Simulation(cfg).run([Lengths()], keep_history=True)
-    assert set(sizes) == {rows} and set(written[:-1]) == {rows}  # a recorder: 0.1 s blocks
+    recorded = Simulation(cfg).run([Lengths()], keep_history=True, progress=lambda *a: None)
+    assert set(sizes) == {CHECKS_PER_BLOCK * rows}
+    assert written == [CHECKS_PER_BLOCK * rows, CHECKS_PER_BLOCK * rows, 5 * rows]  # 2.5 s
     sizes.clear()
     quiet = Simulation(cfg).run(keep_history=True)
-    assert set(sizes) == {UNRECORDED_BLOCKS * rows}  # no recorder, no callback: long blocks
+    assert set(sizes) == {CHECKS_PER_BLOCK * rows}
     assert_same_run(recorded, quiet)
+    assert_same_run(recorded, Simulation(cfg).run(keep_history=True, block_size=rows))

@@ -166,7 +166,7 @@ def test_chunks_zstd_and_at_most_a_tenth_of_a_second(run):
     assert len(chunks) >= 19  # 2 s in chunks of <= 0.1 s
     assert {c.compression for c in chunks} == {"zstd"}
     spans = [(c.message_end_time - c.message_start_time) / 1e9 for c in chunks]
-    # a chunk spans < 0.1 s of samples: what a hard kill can lose
+    # a chunk spans < 0.1 s of samples, however long the blocks it was written from
     assert max(spans) < 0.1 + 1e-9, max(spans)
     assert all(c.compressed_size < c.uncompressed_size for c in chunks)
     stats = summary.statistics

@@ -368,7 +368,7 @@ def test_nan_in_the_state_is_reported_not_reset(cwd, capfd):
 
     MuJoCo prints the first warning of each kind and appends it to MUJOCO_LOG.TXT in the
     working directory: a plain ``Simulation.run`` (no runner, no callback) does neither."""
-    cfg = load_config(None, ["simulation.duration=1.0"])
+    cfg = load_config(None, ["simulation.duration=2.5"])
     sim_ = Simulation(cfg)
     import mujoco
     assert sim_.m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_AUTORESET
@@ -379,7 +379,8 @@ def test_nan_in_the_state_is_reported_not_reset(cwd, capfd):
             sim_.d.qvel[:] = np.nan
             poisoned.append(t)
 
-    # without the pipeline: the state is poisoned between blocks, not under a running one
+    # without the pipeline: the state is poisoned between blocks (of 1 s), not under a
+    # running one
     res = sim_.run(progress=progress, keep_history=True, pipeline=False)
     assert res.status == "diverged", res
     assert "non-finite" in res.reason or "MuJoCo" in res.reason
@@ -405,7 +406,7 @@ def test_runs_side_by_side_keep_their_own_mujoco_warnings(cwd):
     handlers = []
 
     def poisoned_run(out):
-        sim_ = Simulation(load_config(None, ["simulation.duration=0.6"]))
+        sim_ = Simulation(load_config(None, ["simulation.duration=2.5"]))
 
         def progress(t, total):
             handlers.append(mujoco.get_mju_user_warning())
@@ -414,7 +415,7 @@ def test_runs_side_by_side_keep_their_own_mujoco_warnings(cwd):
         out.append(sim_.run(progress=progress, pipeline=False))
 
     def clean_run(out):
-        out.append(Simulation(load_config(None, ["simulation.duration=0.6"])).run(
+        out.append(Simulation(load_config(None, ["simulation.duration=2.5"])).run(
             progress=lambda t, total: handlers.append(mujoco.get_mju_user_warning())))
 
     bad, good = [], []
@@ -433,7 +434,7 @@ def test_runs_side_by_side_keep_their_own_mujoco_warnings(cwd):
 
 def test_nan_from_the_plant_is_reported(tmp_path):
     """A NaN appearing in the hydraulic state (not MuJoCo's) ends the run as diverged."""
-    cfg = load_config(None, ["simulation.duration=1.0"])
+    cfg = load_config(None, ["simulation.duration=2.5"])
     out = tmp_path / "run"
 
     import hydrocascade.runner as runner_mod
@@ -478,7 +479,7 @@ def test_mujoco_warnings_go_into_the_reason_not_into_the_cwd(tmp_path, cwd):
 
     runner_mod.Simulation = Poisoned
     try:
-        outcome = run_to_directory(load_config(None, ["simulation.duration=1.0"]),
+        outcome = run_to_directory(load_config(None, ["simulation.duration=2.5"]),
                                    tmp_path / "run", rerun=False, handle_signals=False)
     finally:
         runner_mod.Simulation = real

@@ -165,8 +165,9 @@ def test_sigkill_leaves_a_recoverable_log(tmp_path):
     t_end = log.time[-1]
     print(f"SIGKILL: last block reported at t = {t_last:.3f} s, recovered up to "
           f"t = {t_end:.3f} s ({len(log)} samples)")
-    # closed chunks span at most 0.1 s: what was reported is on disk but for <= 0.1 s
-    assert t_last - 0.1 - 2e-3 <= t_end <= t_last + 0.2
+    # the MCAP thread writes one block (1 s) behind the run, each chunk as soon as it is
+    # closed: what was reported is on disk but for at most that block
+    assert t_last - 1.0 - 2e-3 <= t_end <= t_last + 1.0 + 2e-3
     assert np.all(np.diff(log.time) > 0)
     dt = np.diff(log.time)
     assert np.allclose(dt, 1e-3)  # no holes: every sample up to the cut

@@ -7,11 +7,12 @@ The compiled parts of the MCAP recorder (the JSON layout, zstd, the file writes)
 the GIL, so on a second core the log costs the simulation little more than the copy.
 
 What is written is what the wrapped recorder writes, in the same order: the blocks go
-through one thread, one at a time. The log lags the caller by at most one block (0.1 s
-simulated), which is then what a hard kill can lose beyond the recorder's own chunk in
-progress. ``open`` and ``close`` run on the caller's thread; ``close`` waits for the
-last block first. An error of a background ``write`` is raised by the next ``write`` or
-by ``close`` (which then closes the log as diverged, with the error as the reason).
+through one thread, one at a time. The log lags the caller by at most one block (1 s
+simulated in a run, :data:`hydrocascade.sim.CHECKS_PER_BLOCK` check blocks), which is then
+what a hard kill can lose beyond the recorder's own chunk in progress. ``open`` and
+``close`` run on the caller's thread; ``close`` waits for the last block first. An error
+of a background ``write`` is raised by the next ``write`` or by ``close`` (which then
+closes the log as diverged, with the error as the reason).
 """
 
 from __future__ import annotations

@@ -36,10 +36,10 @@ default ``chunk_size=None`` sets the byte limit to 1.25 times the estimated
 size of 0.1 s of rows at ``info.log_rate_hz`` (:func:`estimate_row_bytes`, 1.55
 kB per row on the rig, so 193 kB at 1 kHz), so the 0.1 s time limit is what
 normally closes a chunk and every chunk holds whole rows of all three
-channels. Completed chunks are handed to the operating system at once, so a
-process killed hard (SIGKILL) loses only the chunk in progress, at most 0.1 s
-of the run; :func:`hydrocascade.logs.load_run` recovers every complete chunk
-of such a file.
+channels. Completed chunks are handed to the operating system at once, so of
+the rows it was given, a process killed hard (SIGKILL) loses only the chunk in
+progress, at most 0.1 s (a run hands its rows on in blocks of 1 s: docs/logs.md);
+:func:`hydrocascade.logs.load_run` recovers every complete chunk of such a file.
 
 Memory: the writer keeps only the chunk in progress and one small index
 record per chunk (for the summary), so memory does not grow with the

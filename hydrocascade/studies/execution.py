@@ -149,7 +149,7 @@ def run_sample(task: dict) -> dict:
     from ..analysis import HistoryRecorder
     from ..config import load_config_text
     from ..runner import run_to_directory
-    from ..sim import UNRECORDED_BLOCKS, Simulation
+    from ..sim import Simulation
 
     t0 = time.perf_counter()
     row: dict = {"sample": task["index"], "status": "error", "reason": None,
@@ -171,8 +171,7 @@ def run_sample(task: dict) -> dict:
                 sim = Simulation(cfg)
                 _check_stroke(sim, cfg)
                 kept = HistoryRecorder()
-                # the history stays in memory: blocks of several check blocks (the same run)
-                res = sim.run(recorders=[kept], block_size=UNRECORDED_BLOCKS * sim.check_rows)
+                res = sim.run(recorders=[kept])
                 history = kept.history()
             else:
                 outcome = run_to_directory(cfg, Path(run_dir), mcap=logs in ("mcap", "full"),
