@@ -36,6 +36,7 @@ of the same closed loop (``scripts/ivp_reference.py``) at matched accuracy.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
@@ -368,12 +369,22 @@ def _simulate_cmd(overrides: list[str], duration: float, out: Path) -> list[str]
 def command_env(root: Path | None = None) -> dict:
     """The commands' environment: this one, with ``root`` first on PYTHONPATH (another
     checkout), and without PYTHONDONTWRITEBYTECODE: a user's runs read the bytecode that
-    the first one (or pip) wrote, instead of compiling the package every time (0.1-0.2 s)."""
+    the first one (or pip) wrote, instead of compiling the package every time (0.1-0.2 s).
+
+    Another checkout than this tree gets a kernel cache of its own (``NUMBA_CACHE_DIR``,
+    kept between benchmarks under the temporary directory): two trees whose kernel
+    modules are the same but whose recorders differ share the package's cache folder, and
+    each would recompile the recorders' kernels the other had just written, at every
+    command (3-4 s of a start-up)."""
     env = dict(os.environ)
     env.pop("PYTHONDONTWRITEBYTECODE", None)
     if root is not None:
         env["PYTHONPATH"] = str(root) + (os.pathsep + os.environ["PYTHONPATH"]
                                          if os.environ.get("PYTHONPATH") else "")
+        if Path(root).resolve() != ROOT.resolve():
+            key = hashlib.sha256(str(Path(root).resolve()).encode()).hexdigest()[:12]
+            env["NUMBA_CACHE_DIR"] = str(Path(tempfile.gettempdir()) /
+                                         "hydrocascade-benchmark-kernels" / key)
     return env
 
 
