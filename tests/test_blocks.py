@@ -98,3 +98,31 @@ def test_the_default_block_holds_several_check_blocks_with_and_without_recorders
     assert set(sizes) == {CHECKS_PER_BLOCK * rows}
     assert_same_run(recorded, quiet)
     assert_same_run(recorded, Simulation(cfg).run(keep_history=True, block_size=rows))
+
+
+def test_the_mcap_file_is_the_same_record_for_record_whatever_the_blocks(tmp_path):
+    """Chunks of at most 0.1 s, closed where the rows say, not where the blocks end: blocks
+    of one check block, the default blocks of ten and blocks that end inside a chunk give
+    the same file."""
+    import dataclasses
+
+    from mcap.reader import make_reader
+
+    from hydrocascade.recorders.mcap_log import McapRecorder
+
+    cfg = load_config(None, ["simulation.duration=2.35"])
+    rows = check_block_rows(cfg)
+    files = []
+    for size in (rows, None, 5 * rows // 2):
+        sim = Simulation(cfg)
+        path = tmp_path / f"run-{size}.mcap"
+        rec = McapRecorder(path)
+        # the wall clock is the file's only non-deterministic content: the same for all
+        rec.open(dataclasses.replace(sim.run_info(), created_utc="2026-12-24T00:00:00+00:00"))
+        res = sim.run([rec], block_size=size)
+        rec.close(res.status, res.reason)
+        files.append(path.read_bytes())
+    assert files[0] == files[1] == files[2]
+    with open(tmp_path / f"run-{rows}.mcap", "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) == 24  # 2.35 s in chunks of 0.1 s
