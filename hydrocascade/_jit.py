@@ -70,10 +70,12 @@ COMPILE_NOTICE = (f"compiling hydrocascade's kernels once ({COMPILE_TIME} on a "
 KERNEL_DIRS = (_HERE, os.path.join(_HERE, "controllers"))
 
 
-def _kernel_sources_digest() -> bytes:
+def _kernel_sources_digest(folders=KERNEL_DIRS, modules=KERNEL_MODULES) -> bytes:
+    """SHA-256 over the ``modules`` of the package and every module of ``folders`` that
+    uses ``@jit``, by their paths in the package and their contents."""
     h = hashlib.sha256()
-    names = {os.path.join(_HERE, n) for n in KERNEL_MODULES}
-    for folder in KERNEL_DIRS:
+    names = {os.path.join(_HERE, n) for n in modules}
+    for folder in folders:
         try:
             listing = os.listdir(folder)
         except OSError:
@@ -95,6 +97,17 @@ def _kernel_sources_digest() -> bytes:
         except OSError:
             h.update(b"<missing>")
     return h.digest()
+
+
+_FOLDER_DIGESTS: dict = {}
+
+
+def _folder_digest(folder: str) -> bytes:
+    """:func:`_kernel_sources_digest` of one folder's kernels alone (once per process)."""
+    d = _FOLDER_DIGESTS.get(folder)
+    if d is None:
+        d = _FOLDER_DIGESTS[folder] = _kernel_sources_digest((folder,), ())
+    return d
 
 
 #: versions of the kernels' sources whose compiled kernels stay in the shared cache
@@ -119,15 +132,16 @@ def cache_root() -> str:
         return os.path.join(base, "hydrocascade")
 
 
-def _prune_versions(kernels: str, current: str, keep: int) -> None:
+def _prune_versions(kernels: str, current: str, keep: int, prefix: str = "") -> None:
     """Remove all but the ``keep`` most recently used version directories under
-    ``kernels`` (``current``, this process's, counts as used now). Best effort: another
-    process may be removing or using them too."""
+    ``kernels`` whose names start with ``prefix`` (``current``, this process's, counts as
+    used now). Best effort: another process may be removing or using them too."""
     import shutil
 
     try:
         os.utime(os.path.join(kernels, current))
-        names = [n for n in os.listdir(kernels) if n != current]
+        names = [n for n in os.listdir(kernels) if n != current and n.startswith(prefix)
+                 and os.path.isdir(os.path.join(kernels, n))]
     except OSError:
         return
     dated = []
@@ -202,15 +216,25 @@ def _install_package_locators() -> None:
     shared = []
     if mixin is not None and locator_base is not None:
         class SharedCacheLocator(mixin, locator_base):
-            """``cache_root()/kernels/<version>/<folder in the package>``."""
+            """``cache_root()/kernels/<version>/<folder in the package>``; a folder whose
+            kernels the version does not cover (the recorders') gets a directory per
+            version of its own sources, ``<folder>-<digest>``: numba keeps one index per
+            kernel and directory, so two copies of the package that differ there would
+            otherwise recompile each other's kernels at every run."""
 
             pruned = False
+            pruned_folders: set = set()
 
             def __init__(self, py_func, py_file):
                 self._py_file = py_file
                 self._lineno = py_func.__code__.co_firstlineno
-                rel = os.path.relpath(os.path.dirname(os.path.abspath(py_file)), _HERE)
+                folder = os.path.dirname(os.path.abspath(py_file))
+                rel = os.path.relpath(folder, _HERE)
                 self._kernels = os.path.join(cache_root(), "kernels")
+                self._own = None
+                if rel != os.curdir and folder not in KERNEL_DIRS:
+                    self._own = rel
+                    rel = f"{rel}-{_folder_digest(folder).hex()[:12]}"
                 self._cache_path = os.path.join(self._kernels, version,
                                                 "" if rel == os.curdir else rel)
 
@@ -223,6 +247,12 @@ def _install_package_locators() -> None:
                 if loc is not None and not SharedCacheLocator.pruned:
                     SharedCacheLocator.pruned = True
                     _prune_versions(loc._kernels, version, KEEP_VERSIONS)
+                if (loc is not None and loc._own is not None
+                        and loc._own not in SharedCacheLocator.pruned_folders):
+                    SharedCacheLocator.pruned_folders.add(loc._own)
+                    path = loc.get_cache_path()
+                    _prune_versions(os.path.dirname(path), os.path.basename(path),
+                                    KEEP_VERSIONS, prefix=os.path.basename(loc._own) + "-")
                 return loc
 
         shared = [SharedCacheLocator]

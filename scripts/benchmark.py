@@ -372,10 +372,10 @@ def command_env(root: Path | None = None) -> dict:
     the first one (or pip) wrote, instead of compiling the package every time (0.1-0.2 s).
 
     Another checkout than this tree gets a kernel cache of its own (``NUMBA_CACHE_DIR``,
-    kept between benchmarks under the temporary directory): two trees whose kernel
-    modules are the same but whose recorders differ share the package's cache folder, and
-    each would recompile the recorders' kernels the other had just written, at every
-    command (3-4 s of a start-up)."""
+    kept between benchmarks under the temporary directory), compiled by its warm-up run:
+    neither tree's commands load or write the other's kernels. (Before the recorders'
+    kernels had a directory per version of their sources, two trees whose recorders
+    differed recompiled each other's at every command: 3-4 s of a start-up.)"""
     env = dict(os.environ)
     env.pop("PYTHONDONTWRITEBYTECODE", None)
     if root is not None:

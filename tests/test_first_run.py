@@ -144,6 +144,23 @@ def test_compile_notice_once_when_cold_and_workers_load_the_cache(tmp_path):
     versions = list((cache / "hydrocascade" / "kernels").iterdir())
     assert len(versions) == 1, versions
 
+    # a copy whose recorders differ (their kernels are not in the package's stamp) keeps
+    # its recorder kernels beside the original's: neither recompiles the other's
+    with open(copy / "hydrocascade" / "recorders" / "mcap_log.py", "a") as f:
+        f.write("\n# an edit of the recorders alone\n")
+
+    def logged(root, name):
+        r = _run(["-m", "hydrocascade", "simulate", "--duration", "0.05", "--no-rerun",
+                  "--out", str(tmp_path / name)], cache, PYTHONPATH=str(root),
+                 NUMBA_DEBUG_CACHE="1")
+        assert r.returncode == 0, r.stderr
+        return r.stdout + r.stderr
+
+    assert "data saved" in logged(copy, "edited")  # its own recorder kernels
+    assert "data saved" not in logged(ROOT, "original")  # the original's, as they were
+    assert "data saved" not in logged(copy, "edited-again")
+    assert len(list(versions[0].glob("recorders-*"))) == 2
+
 
 def test_no_compile_notice_without_jit(tmp_path):
     cache = tmp_path / "numba-cache"  # empty: with the JIT on this would compile
@@ -216,6 +233,13 @@ def test_kernels_are_cached_by_version_and_fall_back_when_it_cannot_be_written(t
     sub = shared.from_function(getattr(pid.pid_update, "py_func", pid.pid_update),
                                pid.__file__)
     assert Path(sub.get_cache_path()) == path / "controllers"
+    # a recorder's kernel: a folder per version of the recorders' own sources
+    from hydrocascade.recorders import mcap_log
+
+    rec = shared.from_function(getattr(mcap_log._chunk_breaks, "py_func",
+                                       mcap_log._chunk_breaks), mcap_log.__file__)
+    own = _jit._folder_digest(os.path.dirname(os.path.abspath(mcap_log.__file__)))
+    assert Path(rec.get_cache_path()) == path / f"recorders-{own.hex()[:12]}"
     # a cache root that cannot be made (below a file): no shared locator, numba's own next
     (tmp_path / "file").write_text("")
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "file" / "c"))
