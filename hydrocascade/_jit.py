@@ -582,20 +582,10 @@ def _run_kinds(configs, limit: int) -> dict:
 def _sources_digest() -> str:
     """SHA-256 over every module of the package (subpackages too) that defines kernels."""
     h = hashlib.sha256(_kernel_sources_digest())
-    for root, dirs, files in os.walk(_HERE):
+    for root, dirs, _files in os.walk(_HERE):
         dirs[:] = sorted(d for d in dirs if not d.startswith((".", "__")))
-        if root in KERNEL_DIRS:  # in the package-wide digest already
-            continue
-        for n in sorted(files):
-            if n.endswith(".py"):
-                try:
-                    with open(os.path.join(root, n), "rb") as f:
-                        src = f.read()
-                except OSError:
-                    continue
-                if b"@jit" in src:
-                    h.update(os.path.relpath(os.path.join(root, n), _HERE).encode())
-                    h.update(src)
+        if root not in KERNEL_DIRS:  # those are in the package-wide digest already
+            h.update(_folder_digest(root))
     return h.hexdigest()
 
 
