@@ -30,7 +30,10 @@ loads it from the cache; numba's ``numba:compile`` event) one line on stderr
 says so, once per process (:data:`COMPILE_NOTICE`). :func:`warm_up` compiles (or loads) in this
 process what a run uses; :func:`hydrocascade.batch.process_pool` calls it before
 its workers start, so that they load the cache instead of each compiling the
-same kernels.
+same kernels, and ``hydrocascade simulate`` calls it on a cold cache. Meanwhile a
+second process compiles what does not depend on the controller
+(:func:`warm_up_plant`, then :func:`warm_up_logs`; :func:`hydrocascade.batch.start_beside`),
+so that the first compile uses two cores.
 """
 
 from __future__ import annotations
@@ -269,6 +272,18 @@ def jit_enabled() -> bool:
     return not config.DISABLE_JIT
 
 
+class _Notice:
+    """Whether this process has said :data:`COMPILE_NOTICE` (or must not say it)."""
+
+    said = False
+
+
+def silence_compile_notice() -> None:
+    """This process does not say :data:`COMPILE_NOTICE`: a helper that compiles beside the
+    process that says it (:func:`hydrocascade.batch.start_beside`)."""
+    _Notice.said = True
+
+
 def _install_compile_notice() -> None:
     """Print :data:`COMPILE_NOTICE` when numba starts compiling :data:`NOTICE_KERNEL`."""
     try:
@@ -277,16 +292,14 @@ def _install_compile_notice() -> None:
         return
 
     class CompileNotice(event.Listener):
-        said = False
-
         def on_start(self, ev) -> None:
-            if CompileNotice.said:
+            if _Notice.said:
                 return
             fn = getattr((ev.data or {}).get("dispatcher"), "py_func", None)
             if f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', '')}" \
                     != NOTICE_KERNEL:
                 return
-            CompileNotice.said = True
+            _Notice.said = True
             try:
                 err = sys.stderr
                 # on a terminal, a line of its own even if a progress bar is being drawn
@@ -589,8 +602,9 @@ def _sources_digest() -> str:
     return h.hexdigest()
 
 
-def _marker(kind: tuple) -> str | None:
-    """The file that says a warm-up of ``kind`` compiled into the cache that runs load now.
+def _marker(kind: tuple, logs: bool = True) -> str | None:
+    """The file that says a warm-up of ``kind`` compiled into the cache that runs load now
+    (``logs``: with the log side's kernels; a warm-up with them covers runs without).
 
     It lives beside the compiled loop's cached index (wherever numba caches it) and is
     named after everything that invalidates the cache: the kernels' sources, numba's
@@ -605,7 +619,8 @@ def _marker(kind: tuple) -> str | None:
         path = run_steps.stats.cache_path
         cpu = (os.environ.get("NUMBA_CPU_NAME") or ll.get_host_cpu_name(),
                os.environ.get("NUMBA_CPU_FEATURES") or ll.get_host_cpu_features().flatten())
-        key = repr((_sources_digest(), numba.__version__, cpu, kind))
+        key = repr((_sources_digest(), numba.__version__, cpu, kind)) + (
+            "" if logs else ", without logs")
     except Exception:  # noqa: BLE001 - no cache to find: warm up every time
         return None
     if not path:
@@ -613,26 +628,30 @@ def _marker(kind: tuple) -> str | None:
     return os.path.join(path, f"hydrocascade-warm-{hashlib.sha256(key.encode()).hexdigest()[:20]}")
 
 
-def _is_warm(kind: tuple) -> bool:
+def _is_warm(kind: tuple, logs: bool = True) -> bool:
     import glob
 
-    m = _marker(kind)
-    return bool(m and os.path.isfile(m) and
-                glob.glob(os.path.join(glob.escape(os.path.dirname(m)), "_loop.run_steps-*.nbi")))
+    for m in [_marker(kind)] + ([] if logs else [_marker(kind, logs=False)]):
+        if m and os.path.isfile(m) and glob.glob(
+                os.path.join(glob.escape(os.path.dirname(m)), "_loop.run_steps-*.nbi")):
+            return True
+    return False
 
 
-def cold(configs, limit: int = 4) -> list:
+def cold(configs, limit: int = 4, logs: bool = True) -> list:
     """The configurations among ``configs`` (one per kind of run) that :func:`warm_up` would
     compile for: those whose kinds have not been warmed up with this code, numba and CPU
-    (empty when the kernels run as plain Python)."""
+    (``logs``: with the log side's kernels; empty when the kernels run as plain Python)."""
     if not jit_enabled():
         return []
-    return [cfg for kind, cfg in _run_kinds(configs, limit).items() if not _is_warm(kind)]
+    return [cfg for kind, cfg in _run_kinds(configs, limit).items()
+            if not _is_warm(kind, logs)]
 
 
 class _ValvesHeld:
     """A controller in plain Python that holds every valve at 0 V: the one
-    :func:`warm_up_logs` builds its runs with, so that they compile no controller kernel."""
+    :func:`warm_up_plant` and :func:`warm_up_logs` build their runs with, so that they
+    compile no controller kernel."""
 
     def __init__(self, ctx):
         self._u = np.zeros(len(ctx.cylinder_names))
@@ -644,26 +663,55 @@ class _ValvesHeld:
         return self._u
 
 
-def warm_up_logs(configs, limit: int = 4) -> int:
-    """Compile (or load) the kernels that take the log blocks of the runs of ``configs``
-    (:meth:`hydrocascade.sim.Simulation.compile_log_kernels`: the envelope checks and the
-    MCAP encoder), one run of each kind at most ``limit``, built with a controller in
-    plain Python: no controller kernel and no loop is compiled. A process beside
-    :func:`warm_up` runs it on a cold cache (:func:`hydrocascade.batch.process_pool`), so
-    that the first compile uses two cores (those kernels are about a fifth of it).
-    Returns the number of runs it compiled for; errors are left to the real runs."""
-    if not jit_enabled():
-        return 0
+def _held(cfg):
+    """``cfg`` with its controller replaced by :class:`_ValvesHeld` (no kernel of its own)."""
     import dataclasses
 
+    return dataclasses.replace(cfg, controller=dataclasses.replace(
+        cfg.controller, kind=f"{__name__}:_ValvesHeld", params={}))
+
+
+def warm_up_plant(configs, limit: int = 4) -> int:
+    """Compile (or load) the compiled loop's kernels that do not depend on the controller,
+    for the runs of ``configs``: the plant's step and its coupling to MuJoCo, the sensors'
+    sample, the arm's mobility, the log row. One short run of each kind (at most
+    ``limit``), built with a controller in plain Python and without logs: no controller
+    kernel is compiled, and the loop it compiles besides is the one for a controller called
+    from Python. A process beside :func:`warm_up` runs it on a cold cache
+    (:func:`hydrocascade.batch.compiling_beside`) while that one compiles the controller's
+    kernels, so that the loop's compile there finds these in the cache: their argument
+    types are the same whatever the controller. Returns the number of runs; errors are
+    left to the real runs."""
+    if not jit_enabled():
+        return 0
     from .sim import Simulation
 
     n = 0
     for cfg in _run_kinds(configs, limit).values():
         try:
-            held = dataclasses.replace(cfg, controller=dataclasses.replace(
-                cfg.controller, kind=f"{__name__}:_ValvesHeld", params={}))
-            Simulation(held).compile_log_kernels()
+            _shortened(Simulation(_held(cfg))).run([], pipeline=False, block_size=2)
+        except Exception:  # noqa: BLE001 - the real run reports it
+            continue
+        n += 1
+    return n
+
+
+def warm_up_logs(configs, limit: int = 4) -> int:
+    """Compile (or load) the kernels that take the log blocks of the runs of ``configs``
+    (:meth:`hydrocascade.sim.Simulation.compile_log_kernels`: the envelope checks and the
+    MCAP encoder), one run of each kind at most ``limit``, built with a controller in
+    plain Python: no controller kernel and no loop is compiled. A process beside
+    :func:`warm_up` runs it on a cold cache after :func:`warm_up_plant`
+    (:func:`hydrocascade.batch.start_beside`), so that the first compile uses two cores.
+    Returns the number of runs it compiled for; errors are left to the real runs."""
+    if not jit_enabled():
+        return 0
+    from .sim import Simulation
+
+    n = 0
+    for cfg in _run_kinds(configs, limit).values():
+        try:
+            Simulation(_held(cfg)).compile_log_kernels()
         except Exception:  # noqa: BLE001 - the real run reports it
             continue
         n += 1
@@ -678,10 +726,17 @@ def warm_up(configs, limit: int = 4, load: bool = False, logs: bool = True) -> i
     which loads the cached kernels into this process, as a pool does before it forks its
     workers), a short run: a few milliseconds simulated, logged to a temporary MCAP file
     (its encoder is a kernel too); then a marker beside the cache says so. ``logs``
-    false: runs that write no logs, whose warm-up leaves the MCAP encoder out (and writes
-    no marker: the kind is not warm for runs with logs). Returns the number of warm-up
+    false: runs that write no logs, whose warm-up leaves the MCAP encoder out (its marker
+    says so: the kind is not warm for runs with logs). Returns the number of warm-up
     runs (0 when the kernels run as plain Python). Errors are left to the real runs,
     which report them.
+
+    The order of a cold kind's compile: the controller's kernels (building the run), the
+    loop, which compiles every kernel it calls that is not in the cache, and the log
+    side's at the end of the first block. A helper beside
+    (:func:`hydrocascade.batch.start_beside`) compiles the loop's plant side meanwhile
+    (:func:`warm_up_plant`, about as long as the controller's kernels on the paper's rig),
+    then the log side, so that this process finds both in the cache.
     """
     if not jit_enabled():
         return 0
@@ -689,26 +744,36 @@ def warm_up(configs, limit: int = 4, load: bool = False, logs: bool = True) -> i
 
     n = 0
     for kind, cfg in _run_kinds(configs, limit).items():
-        if not load and _is_warm(kind):
+        if not load and _is_warm(kind, logs):
             continue
         try:
-            sim = Simulation(cfg)
-            # two controller samples and two log rows at least: every kernel is called
-            sim.n_steps = min(sim.n_steps, max(2 * sim.ctrl_every, 2 * sim.log_every, 16))
+            sim = _shortened(Simulation(cfg))
             if not logs:
                 sim.run([], pipeline=False, block_size=2)
-                n += 1
-                continue
-            with sim.scratch_mcap() as rec:
-                sim.run([rec], pipeline=False, block_size=2)
+            else:
+                with sim.scratch_mcap() as rec:
+                    sim.run([rec], pipeline=False, block_size=2)
         except Exception:  # noqa: BLE001 - the real run reports it
             continue
         n += 1
-        m = _marker(kind)
-        if m:
-            try:
-                with open(m, "w", encoding="utf-8") as f:
-                    f.write(f"{kind!r}\n")
-            except OSError:
-                pass
+        _mark_warm(kind, logs)
     return n
+
+
+def _shortened(sim):
+    """``sim`` cut to what a warm-up runs: two controller samples and two log rows at least,
+    so that every kernel is called."""
+    sim.n_steps = min(sim.n_steps, max(2 * sim.ctrl_every, 2 * sim.log_every, 16))
+    return sim
+
+
+def _mark_warm(kind: tuple, logs: bool) -> None:
+    """Write the marker of ``kind`` (:func:`_marker`): its runs (with ``logs``: logs
+    included) find every kernel in the cache."""
+    m = _marker(kind, logs)
+    if m:
+        try:
+            with open(m, "w", encoding="utf-8") as f:
+                f.write(f"{kind!r}\n")
+        except OSError:
+            pass

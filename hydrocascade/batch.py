@@ -38,6 +38,7 @@ with the package imported and the kernels in memory, and load nothing themselves
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import signal
@@ -109,60 +110,97 @@ def _gated_init(ready, initializer, initargs) -> None:
         initializer(*initargs)
 
 
-def _log_kernels_beside(ctx, todo: list, logs: bool):
-    """A process of ``ctx`` that compiles the log side's kernels of the cold runs ``todo``
-    (:func:`hydrocascade._jit.warm_up_logs`) while this one compiles the controller's and
-    the loop's; None when there is nothing to compile, no log, or one core."""
-    if not todo or not logs or (os.cpu_count() or 1) < 2:
-        return None
-    p = ctx.Process(target=_warm_logs, args=(todo,), name="hydrocascade-warm-logs",
+class Beside:
+    """The process of :func:`compiling_beside` (``proc``, None when there is nothing to
+    compile); :meth:`stop` ends it (again: nothing)."""
+
+    def __init__(self, proc=None):
+        self.proc = proc
+
+    def stop(self) -> None:
+        """End the helper once this process's compile is done: by then this process has the
+        kernels it was compiling. numba writes each cache file under a temporary name and
+        renames it, so a helper ended in the middle of one leaves nothing that a later
+        load would read (at most that temporary file)."""
+        proc, self.proc = self.proc, None
+        if proc is None:
+            return
+        proc.join(timeout=0)
+        if proc.is_alive():
+            proc.terminate()
+        proc.join()
+
+
+def start_beside(configs, logs: bool = True, mp_context=None) -> Beside:
+    """On a cold cache with two cores or more: a process that compiles the kernels of the
+    runs of ``configs`` that do not depend on their controller, while this one compiles the
+    controller's kernels and the loop (or anything else). First the loop's plant side
+    (:func:`hydrocascade._jit.warm_up_plant`: the plant's step, the sensors, the log row),
+    then, with ``logs``, the log side (:func:`hydrocascade._jit.warm_up_logs`: the envelope
+    checks and the MCAP encoder). Whatever it has compiled, this process loads from the
+    cache instead of compiling it. A warm cache, one core, or kernels as plain Python: no
+    process (an idle :class:`Beside`). ``mp_context``: default :func:`default_context`;
+    call it while this process runs no other thread if that is ``fork``."""
+    from ._jit import cold
+
+    todo = cold(configs, logs=logs) if (os.cpu_count() or 1) >= 2 else []
+    if not todo:
+        return Beside()
+    ctx = mp_context or default_context()
+    p = ctx.Process(target=_warm_beside, args=(todo, logs), name="hydrocascade-warm-beside",
                     daemon=True)
     p.start()
-    return p
+    return Beside(p)
 
 
-def _warm_logs(todo: list) -> None:
-    # a forked helper starts with its parent's handlers: ended by SIGTERM (_stop) at once,
-    # Ctrl-C left to the parent (it reaches the whole process group)
+@contextlib.contextmanager
+def compiling_beside(configs, logs: bool = True, mp_context=None):
+    """:func:`start_beside` for the block: yields its :class:`Beside`, ended at the
+    block's end (or sooner, by its ``stop``)."""
+    beside = start_beside(configs, logs, mp_context)
+    try:
+        yield beside
+    finally:
+        beside.stop()
+
+
+def _warm_beside(todo: list, logs: bool) -> None:
+    # a forked helper starts with its parent's handlers: ended by SIGTERM (Beside.stop) at
+    # once, Ctrl-C left to the parent (it reaches the whole process group)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from ._jit import warm_up_logs
+    from ._jit import silence_compile_notice, warm_up_logs, warm_up_plant
+    from .recorders.process import release_inherited
 
-    warm_up_logs(todo)
-
-
-def _stop(helper) -> None:
-    """End the helper of :func:`_log_kernels_beside` once this process's warm-up is done:
-    by then this process has the kernels it was compiling. numba writes each cache file
-    under a temporary name and renames it, so a helper ended in the middle of one leaves
-    nothing that a later load would read (at most that temporary file)."""
-    if helper is None:
-        return
-    helper.join(timeout=0)
-    if helper.is_alive():
-        helper.terminate()
-    helper.join()
+    release_inherited()
+    silence_compile_notice()  # the process it compiles beside says it
+    warm_up_plant(todo)
+    if logs:
+        warm_up_logs(todo)
 
 
 def process_pool(workers: int, warm: Config | Iterable[Config] | None = None, *,
                  mp_context=None, initializer: Callable | None = None,
-                 initargs: tuple = (), logs: bool = True) -> ProcessPoolExecutor:
+                 initargs: tuple = (), logs: bool = True,
+                 beside: Beside | None = None) -> ProcessPoolExecutor:
     """A ProcessPoolExecutor of ``workers`` processes whose workers find the kernels compiled.
 
     ``warm``: the configuration(s) the pool will run (:func:`hydrocascade._jit.warm_up`
     makes a few milliseconds of each distinct kind of run not warmed up before). With two
-    workers or more and something to warm up, the warm-up runs in a thread of this
-    process while the workers start (importing the package); each worker waits for it
-    before its ``initializer`` and first task, then loads the kernels from numba's cache.
-    Every worker simulates on one thread (``HYDROCASCADE_PIPELINE=0``: the pipelined loop
-    of :meth:`hydrocascade.sim.Simulation.run` is off, the other cores run the others).
-    On a cold cache, with two cores or more and runs that write logs, a second process
-    compiles the log side's kernels meanwhile (:func:`_log_kernels_beside`). With a warm
-    cache the workers start at once. With the ``fork`` start method the
-    kernels of every kind of run in ``warm`` are compiled or loaded here first, with no
-    thread running, and the workers are forked at once (before this returns) from this
-    process with the kernels in memory (``logs`` false: runs that write no logs, for which
-    the log encoder's kernels are left out). ``mp_context``: default
+    workers or more and something to warm up, the warm-up runs in a thread of this process
+    while the workers start (importing the package); each worker waits for it before its
+    ``initializer`` and first task, then loads the kernels from numba's cache. Every worker
+    simulates on one thread (``HYDROCASCADE_PIPELINE=0``: the pipelined loop of
+    :meth:`hydrocascade.sim.Simulation.run` is off, the other cores run the others). On a
+    cold cache, with two cores or more, a second process compiles meanwhile what does not
+    depend on the controller: the loop's plant side, and with ``logs`` the log side
+    (:func:`start_beside`); ``beside``: that process already started by the caller
+    (:func:`compiling_beside`, to cover what it compiles before the pool), ended here once
+    the warm-up is done. With a warm cache the workers start at once. With the ``fork``
+    start method the kernels of every kind of run in ``warm`` are compiled or loaded here
+    first, with no thread running, and the workers are forked at once (before this returns)
+    from this process with the kernels in memory (``logs`` false: runs that write no logs,
+    for which the log encoder's kernels are left out). ``mp_context``: default
     :func:`default_context`.
     """
     from ._jit import cold, warm_up
@@ -174,22 +212,23 @@ def process_pool(workers: int, warm: Config | Iterable[Config] | None = None, *,
         from . import sim  # noqa: F401 - imported once here, not in every worker
 
         if warm is not None:
-            helper = _log_kernels_beside(ctx, cold(warm) if logs and workers >= 2 else [],
-                                         logs)
+            if beside is None:
+                beside = start_beside(warm if workers >= 2 else [], logs, ctx)
             try:
                 warm_up(warm, load=True, logs=logs)
             finally:
-                _stop(helper)
-    todo = cold(warm) if warm is not None and workers >= 2 and not fork else []
+                beside.stop()
+    todo = cold(warm, logs=logs) if warm is not None and workers >= 2 and not fork else []
     if todo:
         ready = ctx.Event()
-        helper = _log_kernels_beside(ctx, todo, logs)
+        if beside is None:
+            beside = start_beside(todo, logs, ctx)
 
         def run() -> None:
             try:
                 warm_up(todo)
             finally:
-                _stop(helper)
+                beside.stop()
                 ready.set()
 
         threading.Thread(target=run, name="hydrocascade-warm-up", daemon=True).start()

@@ -199,6 +199,8 @@ def cmd_simulate(args) -> int:
         # the log writer imports rerun while this process sets up the run; forked from
         # this process (nothing else runs yet), it shares its numpy import
         prestart("rerun", fork=True)
+    from ._jit import warm_up
+    from .batch import compiling_beside
     from .runner import check_out_dir, run_to_directory
 
     extra = []
@@ -222,8 +224,14 @@ def cmd_simulate(args) -> int:
         if failed:
             raise ConfigError("--strict: " + "; ".join(failed))
     prog = _Progress(f"simulate {cfg.scenario}")
-    outcome = run_to_directory(cfg, out, mcap=not args.no_mcap, rerun=not args.no_rerun,
-                               progress=prog, force=args.force, on_start=_resume_gc)
+    # on a cold cache the plant's and the logs' kernels compile in a second process while
+    # this one compiles the controller's and the loop
+    logs = not args.no_mcap
+    with compiling_beside([cfg], logs=logs) as beside:
+        if beside.proc is not None:  # a cold cache: the warm-up compiles beside the helper
+            warm_up([cfg], logs=logs)
+        outcome = run_to_directory(cfg, out, mcap=logs, rerun=not args.no_rerun,
+                                   progress=prog, force=args.force, on_start=_resume_gc)
     prog.done()
     res = outcome.result
     m = res.metrics.get("joints", {})

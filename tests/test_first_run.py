@@ -72,6 +72,32 @@ POOL_SCRIPT = textwrap.dedent('''
 ''')
 
 
+PLANT_SCRIPT = textwrap.dedent('''
+    """What the helper beside a cold warm-up compiles first: the loop's plant side."""
+    import json
+    import sys
+
+    from hydrocascade import _jit
+    from hydrocascade.config import load_config
+
+    from pool_check import compiled
+
+    assert _jit.warm_up_plant([load_config(None, ["simulation.duration=0.05"])]) == 1
+    print(json.dumps(compiled()))
+''')
+
+#: what a real run compiles again after the helper's warm-up of the plant side: its loop
+#: (the helper's is the loop for a controller called from Python) and the metrics' kernel,
+#: which take the controller's kernels and telemetry, and the reference for the cascade's
+#: own call (on a view of its work array, another array layout)
+NOT_SHARED = {"hydrocascade._loop.run_steps", "hydrocascade.sim.run_steps",
+              "hydrocascade.analysis.accumulate_block", "hydrocascade.sim.accumulate_block",
+              "hydrocascade.trajectory.reference_at_kernel",
+              "hydrocascade.trajectory._waypoints_at_k",
+              "hydrocascade._loop.reference_at_kernel",
+              "hydrocascade.controller.reference_at_kernel"}
+
+
 def _run(args, cache: Path, **env) -> subprocess.CompletedProcess:
     e = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
     e.pop("NUMBA_DISABLE_JIT", None)
@@ -100,15 +126,28 @@ def test_compile_notice_once_when_cold_and_workers_load_the_cache(tmp_path):
     cache = tmp_path / "numba-cache"
     script = tmp_path / "pool_check.py"
     script.write_text(POOL_SCRIPT)
+    (tmp_path / "plant_first.py").write_text(PLANT_SCRIPT)
+
+    # what the helper beside a cold warm-up compiles first (hydrocascade.batch.start_beside):
+    # the plant's step, the sensors' sample, the log row, for the very argument types of a
+    # real run, so that the warm-up's process finds them in the cache
+    plant = _run([str(tmp_path / "plant_first.py")], cache)
+    assert plant.returncode == 0, plant.stderr
+    helper = json.loads(plant.stdout.strip().splitlines()[-1])
+    for kernel in ("hydrocascade.actuators.plant_step", "hydrocascade._loop.write_row",
+                   "hydrocascade._loop.sample_state", "hydrocascade._loop.arm_mobility"):
+        assert kernel in helper, (kernel, sorted(helper))
 
     # cold: the parent compiles once (and says so, once) while the workers start as fresh
-    # processes; the workers compile nothing
+    # processes; the workers compile nothing; the parent compiles again none of what the
+    # helper compiled but its own loop and the metrics' kernel
     cold = _run([str(script), "forkserver"], cache)
     assert cold.returncode == 0, cold.stderr
     assert cold.stderr.count(COMPILE_NOTICE) == 1, cold.stderr
     got = json.loads(cold.stdout)
     assert got["workers"] == [{}, {}], got["workers"]
     assert "hydrocascade._loop.run_steps" in got["parent"]
+    assert set(got["parent"]) & set(helper) <= NOT_SHARED, sorted(set(got["parent"]) & set(helper))
     assert any(p.name.startswith("hydrocascade-warm-") for p in cache.rglob("*"))
 
     # warm: nothing compiled, no notice, in the parent (which loads the kernels before it
@@ -315,22 +354,84 @@ def test_the_log_kernels_compile_beside_for_the_types_of_a_real_run(tmp_path):
             assert kernel in got["used"], (order, kernel)
 
 
-def test_the_pools_helper_runs_only_for_a_cold_logged_start_and_is_ended():
+def test_the_helper_beside_runs_only_on_a_cold_cache_with_two_cores_and_is_ended(
+        monkeypatch):
     import multiprocessing as mp
 
-    from hydrocascade import batch
+    from hydrocascade import _jit, batch
     from hydrocascade.config import load_config
 
     ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     cfg = load_config(None, ["simulation.duration=0.05"])
-    assert batch._log_kernels_beside(ctx, [], True) is None  # nothing cold
-    assert batch._log_kernels_beside(ctx, [cfg], False) is None  # runs without logs
-    helper = batch._log_kernels_beside(ctx, [cfg], True)  # loads them: the cache is warm
-    assert helper is not None
-    helper.join(120)
-    assert helper.exitcode == 0
-    batch._stop(helper)
+    asked = []
+
+    def cold(configs, limit=4, logs=True):
+        asked.append(logs)
+        return list(configs)
+
+    monkeypatch.setattr(_jit, "cold", lambda configs, limit=4, logs=True: [])
+    assert batch.start_beside([cfg], mp_context=ctx).proc is None  # nothing cold
+    monkeypatch.setattr(_jit, "cold", cold)
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)
+    assert batch.start_beside([cfg], mp_context=ctx).proc is None  # one core
+    monkeypatch.undo()
+    monkeypatch.setattr(_jit, "cold", cold)
+    with batch.compiling_beside([cfg], logs=False, mp_context=ctx) as beside:
+        assert asked == [False]  # runs without logs: their own marker
+        helper = beside.proc  # loads the kernels: the cache is warm
+        assert helper is not None
+        helper.join(120)
+        assert helper.exitcode == 0
+    assert beside.proc is None
     slow = ctx.Process(target=time.sleep, args=(60,), daemon=True)
     slow.start()
-    batch._stop(slow)  # a helper still at work when the warm-up is done is ended
+    batch.Beside(slow).stop()  # a helper still at work when the warm-up is done is ended
     assert not slow.is_alive()
+
+
+def test_a_helper_forked_beside_log_writers_holds_none_of_their_pipes(tmp_path):
+    """The helper of hydrocascade.batch.start_beside is forked from a process whose log
+    writer may already run (hydrocascade simulate starts it first): it closes its copies
+    of the writer's pipes (hydrocascade.recorders.process.release_inherited), so that the
+    writer still sees its pipe close when the simulating process dies."""
+    if not sys.platform.startswith("linux"):
+        pytest.skip("fork and /proc: Linux")
+    script = tmp_path / "pipes.py"
+    script.write_text(textwrap.dedent('''
+        import json, multiprocessing as mp, os, sys
+        from hydrocascade.recorders import process
+
+        def inodes():
+            out = set()
+            for name in os.listdir("/proc/self/fd"):
+                try:
+                    out.add(os.fstat(int(name)).st_ino)
+                except OSError:
+                    pass
+            return out
+
+        def helper(release, q):
+            if release:
+                process.release_inherited()
+            q.put(sorted(inodes()))
+
+        if __name__ == "__main__":
+            process.prestart("rerun")
+            (child,) = process._all
+            pipes = [os.fstat(child.w).st_ino, os.fstat(child.r).st_ino]
+            ctx = mp.get_context("fork")
+            got = {}
+            for release in (False, True):
+                q = ctx.Queue()
+                p = ctx.Process(target=helper, args=(release, q))
+                p.start()
+                held = set(q.get(timeout=60))
+                p.join(60)
+                got[str(release)] = [i in held for i in pipes]
+            print(json.dumps(got))
+    '''))
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert got == {"False": [True, True], "True": [False, False]}, got

@@ -189,7 +189,11 @@ def comparison_markdown(comp: dict, runs: dict[str, dict], cfg: Config) -> str:
 
 
 # ----------------------------------------------------------------- the experiment
-def _run_all(cfgs: dict[str, Config], out: Path, force: bool, parallel: bool) -> dict[str, dict]:
+def _run_all(cfgs: dict[str, Config], out: Path, force: bool, parallel: bool,
+             beside=None) -> dict[str, dict]:
+    """The runs, in two worker processes (``parallel``) or one after the other here;
+    ``beside``: the :class:`hydrocascade.batch.Beside` compiling for them, which the pool
+    ends once its warm-up is done."""
     from ..batch import default_context, process_pool
     from ..cli import _Progress
 
@@ -210,7 +214,7 @@ def _run_all(cfgs: dict[str, Config], out: Path, force: bool, parallel: bool) ->
     ctx = default_context()
     q = ctx.Queue() if prog.tty else None
     with process_pool(len(jobs), list(cfgs.values()), mp_context=ctx,
-                      initializer=_set_progress_queue, initargs=(q,)) as pool:
+                      initializer=_set_progress_queue, initargs=(q,), beside=beside) as pool:
         futures = {name: pool.submit(_run_variant, *args) for name, args in jobs.items()}
         try:
             if q is not None:
@@ -265,22 +269,27 @@ def run_paper_experiment(out: Path | None, overrides: list[str] | None = None,
             n += 1
     out = Path(out)
     _check_out(out, force)
-    # validate the runs before anything is written (model, initial pose)
+    from ..batch import compiling_beside
     from ..sim import Simulation
 
-    for cfg in cfgs.values():
-        Simulation(cfg)
-
-    wall0 = time.perf_counter()
     parallel = parallel and (os.cpu_count() or 1) >= 2
-    mode = "in parallel (2 processes)" if parallel else "one after the other"
-    print(f"experiment paper: {cfgs['with_compensation'].simulation.duration:g} s simulated, "
-          f"with and without friction compensation, {mode} -> {out}", flush=True)
-    try:
-        runs = _run_all(cfgs, out, force, parallel)
-    except KeyboardInterrupt:
-        print("interrupted: the runs' logs were closed as 'interrupted'", file=sys.stderr)
-        return 130
+    # on a cold cache the plant's and the logs' kernels compile in a second process from
+    # here on, while this one compiles the controller's (validating) and the loop
+    with compiling_beside(list(cfgs.values())) as beside:
+        # validate the runs before anything is written (model, initial pose)
+        for cfg in cfgs.values():
+            Simulation(cfg)
+
+        wall0 = time.perf_counter()
+        mode = "in parallel (2 processes)" if parallel else "one after the other"
+        print(f"experiment paper: {cfgs['with_compensation'].simulation.duration:g} s "
+              f"simulated, with and without friction compensation, {mode} -> {out}",
+              flush=True)
+        try:
+            runs = _run_all(cfgs, out, force, parallel, beside)
+        except KeyboardInterrupt:
+            print("interrupted: the runs' logs were closed as 'interrupted'", file=sys.stderr)
+            return 130
     t_runs = time.perf_counter() - wall0
     for name, r in runs.items():
         print(f"  {name}: {r['status']}, {r['t_end']:.3f} s simulated in {r['wall_time']:.2f} s"

@@ -395,6 +395,20 @@ def prestart(kind: str = "rerun", *, fork: bool = False) -> None:
         _idle.append(c)
 
 
+def release_inherited() -> None:
+    """In a process forked from one that has log writers: close this copy's ends of their
+    pipes, which belong to the parent, so that a writer still sees its pipe close when the
+    parent exits, whatever this process goes on doing (the helper of
+    :func:`hydrocascade.batch.start_beside`)."""
+    pid = os.getpid()
+    with _lock:
+        inherited = [c for c in _all if c.pid_owner != pid]
+        _all[:] = [c for c in _all if c.pid_owner == pid]
+        _idle[:] = [c for c in _idle if c.pid_owner == pid]
+    for c in inherited:
+        c.close_pipes()
+
+
 @atexit.register
 def _shutdown() -> None:
     """At exit: an idle child (no log open) is stopped at once; one that still writes a
