@@ -56,11 +56,12 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 KERNEL_MODULES = ("_jit.py", "_mjc.py", "_loop.py", "actuators.py", "controller.py",
                   "friction.py", "hydraulics.py", "trajectory.py")
 
-#: what the first compile takes (one core): ``hydrocascade simulate --duration 0.1`` with
-#: an empty cache took 69 s and 92 s on the 2-core development machine on 2026-12-24
-#: (``python scripts/benchmark.py``'s cold start-up; 18-20 s a week earlier, before the
-#: second-order plant and the stability monitor, on a machine then twice as fast)
-COMPILE_TIME = "1-1.5 min"
+#: what the first compile takes: ``hydrocascade simulate --duration 0.1`` with an empty
+#: cache took 45-66 s on the 2-core development machine on 2026-12-24, with the plant's
+#: and the logs' kernels compiled beside the controller's (:func:`warm_up_plant`); 69-103 s
+#: on one core before (18-20 s a week earlier, before the second-order plant and the
+#: stability monitor, on a machine then twice as fast)
+COMPILE_TIME = "about 1 min"
 #: the kernel whose compile is the first run's wait: the compiled loop, which compiles every
 #: kernel it calls (a few small kernels called from Python compile in well under a second)
 NOTICE_KERNEL = f"{__name__.rsplit('.', 1)[0]}._loop.run_steps"

@@ -50,7 +50,8 @@ from pathlib import Path
 
 from .config import Config, to_toml
 
-__all__ = ["run_many", "run_one", "process_pool", "default_context"]
+__all__ = ["run_many", "run_one", "process_pool", "default_context", "start_beside",
+           "compiling_beside", "Beside"]
 
 #: how long a worker waits for the kernels before it goes on and compiles them itself (s)
 WARM_UP_TIMEOUT = 600.0
