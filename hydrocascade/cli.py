@@ -199,8 +199,7 @@ def cmd_simulate(args) -> int:
         # the log writer imports rerun while this process sets up the run; forked from
         # this process (nothing else runs yet), it shares its numpy import
         prestart("rerun", fork=True)
-    from ._jit import warm_up
-    from .batch import compiling_beside
+    from ._jit import cold, warm_up
     from .runner import check_out_dir, run_to_directory
 
     extra = []
@@ -224,14 +223,18 @@ def cmd_simulate(args) -> int:
         if failed:
             raise ConfigError("--strict: " + "; ".join(failed))
     prog = _Progress(f"simulate {cfg.scenario}")
-    # on a cold cache the plant's and the logs' kernels compile in a second process while
-    # this one compiles the controller's and the loop
     logs = not args.no_mcap
-    with compiling_beside([cfg], logs=logs) as beside:
-        if beside.proc is not None:  # a cold cache: the warm-up compiles beside the helper
+    if cold([cfg], logs=logs):
+        # a cold cache: compile first, the plant's and the logs' kernels in a second process
+        # while this one compiles the controller's and the loop (an unusable --out is
+        # reported before that)
+        from .batch import compiling_beside
+
+        check_out_dir(out, args.force)
+        with compiling_beside([cfg], logs=logs):
             warm_up([cfg], logs=logs)
-        outcome = run_to_directory(cfg, out, mcap=logs, rerun=not args.no_rerun,
-                                   progress=prog, force=args.force, on_start=_resume_gc)
+    outcome = run_to_directory(cfg, out, mcap=logs, rerun=not args.no_rerun,
+                               progress=prog, force=args.force, on_start=_resume_gc)
     prog.done()
     res = outcome.result
     m = res.metrics.get("joints", {})
