@@ -285,8 +285,26 @@ def silence_compile_notice() -> None:
     _Notice.said = True
 
 
+def say_compile_notice() -> None:
+    """Say :data:`COMPILE_NOTICE` on stderr now, unless this process has said it (or is a
+    helper that must not): when numba starts compiling :data:`NOTICE_KERNEL`, or sooner,
+    when a command knows that its cache is cold (:func:`hydrocascade.batch.start_beside`:
+    the controller's kernels compile before the loop)."""
+    if _Notice.said:
+        return
+    _Notice.said = True
+    try:
+        err = sys.stderr
+        # on a terminal, a line of its own even if a progress bar is being drawn
+        clear = "\r\x1b[2K" if err.isatty() else ""
+        err.write(f"{clear}{COMPILE_NOTICE}\n")
+        err.flush()
+    except (AttributeError, OSError, ValueError):  # no stderr, or closed
+        pass
+
+
 def _install_compile_notice() -> None:
-    """Print :data:`COMPILE_NOTICE` when numba starts compiling :data:`NOTICE_KERNEL`."""
+    """Say :data:`COMPILE_NOTICE` when numba starts compiling :data:`NOTICE_KERNEL`."""
     try:
         from numba.core import event
     except ImportError:  # pragma: no cover - numba without the event API: no notice
@@ -298,17 +316,8 @@ def _install_compile_notice() -> None:
                 return
             fn = getattr((ev.data or {}).get("dispatcher"), "py_func", None)
             if f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', '')}" \
-                    != NOTICE_KERNEL:
-                return
-            _Notice.said = True
-            try:
-                err = sys.stderr
-                # on a terminal, a line of its own even if a progress bar is being drawn
-                clear = "\r\x1b[2K" if err.isatty() else ""
-                err.write(f"{clear}{COMPILE_NOTICE}\n")
-                err.flush()
-            except (AttributeError, OSError, ValueError):  # no stderr, or closed
-                pass
+                    == NOTICE_KERNEL:
+                say_compile_notice()
 
         def on_end(self, ev) -> None:
             pass

@@ -139,10 +139,12 @@ def start_beside(configs, logs: bool = True, mp_context=None) -> Beside:
     (:func:`hydrocascade._jit.warm_up_plant`: the plant's step, the sensors, the log row),
     then, with ``logs``, the log side (:func:`hydrocascade._jit.warm_up_logs`: the envelope
     checks and the MCAP encoder). Whatever it has compiled, this process loads from the
-    cache instead of compiling it. A warm cache, one core, or kernels as plain Python: no
-    process (an idle :class:`Beside`). ``mp_context``: default :func:`default_context`;
-    call it while this process runs no other thread if that is ``fork``."""
-    from ._jit import cold
+    cache instead of compiling it. When it starts one, this process says the compile
+    notice at once (:func:`hydrocascade._jit.say_compile_notice`; the helper says nothing).
+    A warm cache, one core, or kernels as plain Python: no process (an idle
+    :class:`Beside`). ``mp_context``: default :func:`default_context`; call it while this
+    process runs no other thread if that is ``fork``."""
+    from ._jit import cold, say_compile_notice
 
     todo = cold(configs, logs=logs) if (os.cpu_count() or 1) >= 2 else []
     if not todo:
@@ -151,6 +153,7 @@ def start_beside(configs, logs: bool = True, mp_context=None) -> Beside:
     p = ctx.Process(target=_warm_beside, args=(todo, logs), name="hydrocascade-warm-beside",
                     daemon=True)
     p.start()
+    say_compile_notice()  # the compile starts now, with the controller's kernels
     return Beside(p)
 
 

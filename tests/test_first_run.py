@@ -355,7 +355,7 @@ def test_the_log_kernels_compile_beside_for_the_types_of_a_real_run(tmp_path):
 
 
 def test_the_helper_beside_runs_only_on_a_cold_cache_with_two_cores_and_is_ended(
-        monkeypatch):
+        monkeypatch, capsys):
     import multiprocessing as mp
 
     from hydrocascade import _jit, batch
@@ -376,6 +376,8 @@ def test_the_helper_beside_runs_only_on_a_cold_cache_with_two_cores_and_is_ended
     assert batch.start_beside([cfg], mp_context=ctx).proc is None  # one core
     monkeypatch.undo()
     monkeypatch.setattr(_jit, "cold", cold)
+    monkeypatch.setattr(_jit._Notice, "said", False)
+    capsys.readouterr()
     with batch.compiling_beside([cfg], logs=False, mp_context=ctx) as beside:
         assert asked == [False]  # runs without logs: their own marker
         helper = beside.proc  # loads the kernels: the cache is warm
@@ -383,6 +385,10 @@ def test_the_helper_beside_runs_only_on_a_cold_cache_with_two_cores_and_is_ended
         helper.join(120)
         assert helper.exitcode == 0
     assert beside.proc is None
+    # the compile notice is said once, at the start, by this process alone
+    assert capsys.readouterr().err.count(COMPILE_NOTICE) == 1
+    batch.start_beside([cfg], mp_context=ctx).stop()
+    assert COMPILE_NOTICE not in capsys.readouterr().err
     slow = ctx.Process(target=time.sleep, args=(60,), daemon=True)
     slow.start()
     batch.Beside(slow).stop()  # a helper still at work when the warm-up is done is ended
