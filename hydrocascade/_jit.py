@@ -602,13 +602,22 @@ def _run_kinds(configs, limit: int) -> dict:
     return kinds
 
 
+#: :func:`_folder_digest` of a folder without kernels
+_NO_KERNELS = hashlib.sha256().digest()
+
+
 def _sources_digest() -> str:
-    """SHA-256 over every module of the package (subpackages too) that defines kernels."""
+    """SHA-256 over every module of the package (subpackages too) that defines kernels.
+
+    A folder without kernels adds nothing, so that an installed copy, which carries the
+    bundled models as a folder of data, and its source checkout have the same digest."""
     h = hashlib.sha256(_kernel_sources_digest())
     for root, dirs, _files in os.walk(_HERE):
         dirs[:] = sorted(d for d in dirs if not d.startswith((".", "__")))
         if root not in KERNEL_DIRS:  # those are in the package-wide digest already
-            h.update(_folder_digest(root))
+            d = _folder_digest(root)
+            if d != _NO_KERNELS:
+                h.update(d)
     return h.hexdigest()
 
 

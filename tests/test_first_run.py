@@ -441,3 +441,32 @@ def test_a_helper_forked_beside_log_writers_holds_none_of_their_pipes(tmp_path):
     assert r.returncode == 0, r.stderr
     got = json.loads(r.stdout.strip().splitlines()[-1])
     assert got == {"False": [True, True], "True": [False, False]}, got
+
+
+def test_a_folder_of_data_leaves_the_warm_up_digest_as_it_is(tmp_path):
+    """The installed package carries the bundled models as a folder of its own
+    (``hydrocascade/models``, data and an ``__init__.py``), its source checkout does not:
+    both must name the same warm-up markers, or a checkout beside an installation would
+    compile beside its runs (and say the compile notice) though every kernel is cached.
+    A folder with a kernel changes the digest."""
+    copy = tmp_path / "copy"
+    shutil.copytree(ROOT / "hydrocascade", copy / "hydrocascade",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+
+    def digest() -> str:
+        r = subprocess.run([sys.executable, "-c", "from hydrocascade import _jit; "
+                            "print(_jit._sources_digest(), _jit.__file__)"],
+                           capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                           env=dict(os.environ, PYTHONPATH=str(copy)))
+        assert r.returncode == 0, r.stderr
+        value, where = r.stdout.split()
+        assert Path(where).resolve().parent == (copy / "hydrocascade").resolve()
+        return value
+
+    before = digest()
+    data = copy / "hydrocascade" / "models"
+    shutil.copytree(ROOT / "models", data)
+    assert digest() == before
+    (data / "kernel.py").write_text("from hydrocascade._jit import jit\n\n\n@jit\n"
+                                    "def f(x):\n    return x\n")
+    assert digest() != before
