@@ -444,8 +444,8 @@ def test_a_helper_forked_beside_log_writers_holds_none_of_their_pipes(tmp_path):
 
 
 def test_a_folder_of_data_leaves_the_warm_up_digest_as_it_is(tmp_path):
-    """The installed package carries the bundled models as a folder of its own
-    (``hydrocascade/models``, data and an ``__init__.py``), its source checkout does not:
+    """The installed package carries the bundled models as a folder of its own (data and an
+    ``__init__.py``, beside its modules), its source checkout does not:
     both must name the same warm-up markers, or a checkout beside an installation would
     compile beside its runs (and say the compile notice) though every kernel is cached.
     A folder with a kernel changes the digest."""
