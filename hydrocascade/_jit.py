@@ -57,10 +57,10 @@ KERNEL_MODULES = ("_jit.py", "_mjc.py", "_loop.py", "actuators.py", "controller.
                   "friction.py", "hydraulics.py", "trajectory.py")
 
 #: what the first compile takes: ``hydrocascade simulate --duration 0.1`` with an empty
-#: cache took 45-66 s on the 2-core development machine on 2026-12-24, with the plant's
-#: and the logs' kernels compiled beside the controller's (:func:`warm_up_plant`); 69-103 s
-#: on one core before (18-20 s a week earlier, before the second-order plant and the
-#: stability monitor, on a machine then twice as fast)
+#: cache took 45-70 s on the 2-core development machine on 2026-12-24, with the plant's
+#: and the logs' kernels compiled beside the controller's (:func:`warm_up_plant`); 58-106 s
+#: on one core before, in the same hours (18-20 s a week earlier, before the second-order
+#: plant and the stability monitor, on a machine then twice as fast)
 COMPILE_TIME = "about 1 min"
 #: the kernel whose compile is the first run's wait: the compiled loop, which compiles every
 #: kernel it calls (a few small kernels called from Python compile in well under a second)
