@@ -52,16 +52,11 @@ from . import friction as fr
 from . import hydraulics as hy
 from ._jit import Specialised, jit, jit_hot, jit_inline
 from ._mjc import (
-    F_COMPOS,
     F_COMVEL,
     F_CRB,
     F_FULLM,
-    F_KINEMATICS,
     F_MAKEM,
     F_RNE,
-    F_TENDON,
-    F_TRANSMISSION,
-    FNS,
     call_md,
     call_md_int_ptr,
     call_md_ptr,
@@ -93,7 +88,15 @@ from .actuators import (
 from .config import Config, ConfigError, GainsConfig, controller_model_config
 from .controllers.api import Compiled, Context, Measurement, Truth
 from .logfields import CASCADE_TELEMETRY, MONITOR_TELEMETRY, CascadeTel
-from .model import ArmModel, Dynamics, build_model
+from .model import (
+    ArmModel,
+    Dynamics,
+    ModelRecord,
+    build_model,
+    cylinder_rows,
+    model_record,
+    pose_at,
+)
 from .stability import (
     characteristic_weights,
     disturbance_norm,
@@ -294,31 +297,6 @@ class CascadeGains(NamedTuple):
     k_v: float
 
 
-class ModelRecord(NamedTuple):
-    """The controller's own MuJoCo model: struct addresses (:mod:`hydrocascade._mjc`), views
-    of its MjData, the indices of its joints and cylinders, and work arrays (``lu``: the
-    scratch of :func:`_solve_transposed`)."""
-
-    fns: np.ndarray
-    m: int
-    d: int
-    qpos: np.ndarray
-    qvel: np.ndarray
-    act_len: np.ndarray
-    moment: np.ndarray
-    rownnz: np.ndarray
-    rowadr: np.ndarray
-    colind: np.ndarray
-    qadr: np.ndarray
-    dadr: np.ndarray
-    ids: np.ndarray
-    l_min: np.ndarray
-    rne: np.ndarray
-    M: np.ndarray
-    J: np.ndarray
-    lu: np.ndarray
-
-
 class CascadeParams(NamedTuple):
     """What the cascade controller is: its reference (kernel parameters of
     :func:`hydrocascade.trajectory.reference_at`), gains, sample period T [s], switches,
@@ -424,8 +402,8 @@ def mechanical_terms(t, q, qdot, model, traj, gains, w, H_out, J):
     and J-bar s0 (_W_JS0); H into ``H_out``, J-bar into ``J``. ``model`` a
     :class:`ModelRecord`, ``traj`` the reference's kernel parameters, ``gains`` a
     :class:`CascadeGains` (lambda, K_P1, K_D)."""
-    (fns, m, d, qpos, qvel, act_len, moment, rownnz, rowadr, colind, qadr, dadr,
-     ids, l_min, rne, M, _J, _lu) = model
+    fns, m, d, qvel, dadr, rne, M = (model.fns, model.m, model.d, model.qvel, model.dadr,
+                                     model.rne, model.M)
     nj = q.shape[0]
     nc = J.shape[0]
     Lam = gains.Lambda
@@ -442,20 +420,15 @@ def mechanical_terms(t, q, qdot, model, traj, gains, w, H_out, J):
         w[_W_QDR, j] = ref[1, j] - Lam * e
         w[_W_QDDR, j] = ref[2, j] - Lam * edot
         w[_W_S0, j] = edot + Lam * e
-    # the controller's model at the measured state (Dynamics.set_state)
-    for j in range(nj):
-        qpos[qadr[j]] = q[j]
+    # the controller's model at the measured state (Dynamics.set_state): mj_fwdPosition's
+    # parts that H, J-bar and y depend on (not camlight, collision, constraints, the
+    # factorisation of M); dy/dt = J-bar qdot below (MuJoCo's actuator_velocity, without
+    # the rest of mj_fwdVelocity)
     for j in range(qvel.shape[0]):
         qvel[j] = 0.0
     for j in range(nj):
         qvel[dadr[j]] = qdot[j]
-    # mj_fwdPosition's parts that H, J-bar and y depend on (not camlight, collision,
-    # constraints, the factorisation of M); dy/dt = J-bar qdot below (MuJoCo's
-    # actuator_velocity, without the rest of mj_fwdVelocity)
-    call_md(fns[F_KINEMATICS], m, d)
-    call_md(fns[F_COMPOS], m, d)
-    call_md(fns[F_TENDON], m, d)
-    call_md(fns[F_TRANSMISSION], m, d)
+    pose_at(model, q)
     call_md(fns[F_CRB], m, d)
     call_md(fns[F_MAKEM], m, d)
     # H (Dynamics.inertia)
@@ -489,21 +462,8 @@ def mechanical_terms(t, q, qdot, model, traj, gains, w, H_out, J):
         for j in range(nj):
             hq += H_out[i, j] * w[_W_QDDR, j]
         w[_W_TAU, i] = (hq + w[_W_C, i] + w[_W_G, i]) - K_P1 * w[_W_E, i] - K_D * w[_W_S0, i]
-    # J-bar (dense rows of the sparse actuator moment), y, ydot = J-bar qdot
-    for r in range(nc):
-        a = ids[r]
-        for j in range(nj):
-            J[r, j] = 0.0
-        ydot = 0.0  # (qvel no longer holds qdot: the bias forces above set it)
-        for k in range(rowadr[a], rowadr[a] + rownnz[a]):
-            v = 0.0
-            for j in range(nj):
-                if colind[k] == dadr[j]:
-                    J[r, j] = moment[k]
-                    v = qdot[j]
-            ydot += moment[k] * v
-        w[_W_Y, r] = act_len[a] - l_min[r]
-        w[_W_YDOT, r] = ydot
+    # J-bar, y, ydot = J-bar qdot (qvel no longer holds qdot: the bias forces above set it)
+    cylinder_rows(model, qdot, J, w[_W_Y, :nc], w[_W_YDOT, :nc])
     for r in range(nc):
         js = 0.0
         for j in range(nj):
@@ -748,14 +708,7 @@ def own_model(believed: Config) -> tuple[ArmModel, Dynamics, ModelRecord]:
     arm.model.opt.disableflags |= (D.mjDSBL_CONTACT | D.mjDSBL_CONSTRAINT | D.mjDSBL_SPRING |
                                    D.mjDSBL_DAMPER)
     dyn = Dynamics(arm)
-    d = dyn.d
-    nv = arm.model.nv
-    rec = ModelRecord(FNS, arm.model._address, d._address, d.qpos, d.qvel, d.actuator_length,
-                      d.actuator_moment, d.moment_rownnz, d.moment_rowadr,
-                      d.moment_colind, arm.qpos_adr, arm.dof_adr, arm.actuator_ids, arm.l_min,
-                      np.zeros(nv), np.zeros((nv, nv)), np.zeros((arm.n_cylinders, arm.n_joints)),
-                      np.zeros((arm.n_joints, arm.n_joints + 1)))
-    return arm, dyn, rec
+    return arm, dyn, model_record(arm, dyn.d)
 
 
 class CascadeController:

@@ -41,12 +41,11 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 from . import friction as fr
 from .config import Config, ConfigError, cylinder_sections, to_dict
-from .model import build_model
+from .model import build_model, cylinder_kinematics
 from .stability import n2_matrix
 from .trajectory import make_trajectory
 
@@ -117,44 +116,19 @@ class Motion:
         return out
 
 
-def _jbar_reader(arm):
-    """A function q -> J-bar at q, (n_cyl, n_joints) (the values of
-    :meth:`hydrocascade.model.ArmModel.jbar`; MuJoCo's position stage only, one dense
-    copy of the moments)."""
-    m = arm.model
-    d = mujoco.MjData(m)
-    dense = np.zeros((m.nu, m.nv))
-    rows, cols = np.ix_(arm.actuator_ids, arm.dof_adr)
-    qadr = arm.qpos_adr
-
-    def jbar(q: np.ndarray) -> np.ndarray:
-        d.qpos[qadr] = q
-        mujoco.mj_fwdPosition(m, d)
-        mujoco.mju_sparse2dense(dense, d.actuator_moment, d.moment_rownnz, d.moment_rowadr,
-                                d.moment_colind)
-        return dense[rows, cols]
-
-    return jbar
-
-
 def reference_motion(cfg: Config, samples: int = 2001) -> Motion:
     """Largest |J-bar_ii| and the largest speeds |J-bar qdot_d| of each cylinder, in each
     direction, along the reference trajectory (``samples`` points)."""
     arm = build_model(cfg)
-    jbar_at = _jbar_reader(arm)
     traj = make_trajectory(cfg, arm.n_joints)
     t_end = max(cfg.trajectory.t_return, cfg.trajectory.t_move)
     if cfg.trajectory.kind != "paper":  # waypoints, CSV, identification: the whole run
         t_end = cfg.simulation.duration
-    n = arm.n_cylinders
-    jmax, vplus, vminus = np.zeros(n), np.zeros(n), np.zeros(n)
-    for t in np.linspace(0.0, t_end, samples):
-        ref = traj.evaluate(float(t))
-        J = jbar_at(ref[0])
-        np.maximum(jmax, np.abs(J.diagonal()), out=jmax)
-        v = J @ ref[1]
-        np.maximum(vplus, v, out=vplus)
-        np.maximum(vminus, -v, out=vminus)
+    ref = traj.evaluate_many(np.linspace(0.0, t_end, samples))
+    kin = cylinder_kinematics(arm, ref[:, 0], ref[:, 1])
+    jmax = np.abs(np.diagonal(kin.jbar, axis1=1, axis2=2)).max(axis=0)
+    vplus = np.maximum(kin.ydot.max(axis=0), 0.0)
+    vminus = np.maximum(-kin.ydot.min(axis=0), 0.0)
     return Motion("reference", list(arm.cylinder_names), jmax, vplus + 0.0, vminus + 0.0,
                   duration=float(t_end), samples=int(samples))
 
@@ -224,10 +198,8 @@ def run_motion(mcap: str | Path, cfg: Config) -> Motion:
     q = arms["q"][ok]
     if ydot.shape[0] == 0:
         raise ConfigError(f"{mcap}: the log has no finite samples")
-    jbar_at = _jbar_reader(arm)
-    jmax = np.zeros(len(names))
-    for qk in q:
-        np.maximum(jmax, np.abs(jbar_at(qk).diagonal()), out=jmax)
+    jbar = cylinder_kinematics(arm, q).jbar
+    jmax = np.abs(np.diagonal(jbar, axis1=1, axis2=2)).max(axis=0)
     span = float(run.time[ok][-1] - run.time[ok][0]) if ydot.shape[0] > 1 else 0.0
     return Motion(f"run {Path(mcap).parent}", names, jmax,
                   np.maximum(ydot.max(axis=0), 0.0) + 0.0,

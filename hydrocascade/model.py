@@ -23,10 +23,13 @@ import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
+from ._jit import jit_hot, jit_inline
+from ._mjc import F_COMPOS, F_KINEMATICS, F_TENDON, F_TRANSMISSION, FNS, call_md
 from .config import Config, ConfigError, cylinder_sections
 from .rigs import models_dir, resolve_file
 
@@ -157,37 +160,33 @@ def check_reference_in_stroke(arm: ArmModel, cfg: Config, trajectory,
 
     The reference of every joint is sampled over the run and its whole motion (and at its
     waypoints, even past the run's end), the
-    model posed there, and each cylinder's stroke y compared with [0, stroke]: a reference
-    beyond an end stop cannot be tracked. Open-loop runs have no reference and are not
-    checked, nor are the cylinder_* references (config checks those against the stroke).
+    model posed there (:func:`cylinder_kinematics`), and each cylinder's stroke y compared
+    with [0, stroke]: a reference beyond an end stop cannot be tracked. Open-loop runs have
+    no reference and are not checked, nor are the cylinder_* references (config checks
+    those against the stroke).
     """
     if cfg.controller.kind != "cascade" or cfg.trajectory.kind in ("cylinder_velocity",
                                                                    "cylinder_sine"):
         return
-    m, d = arm.model, mujoco.MjData(arm.model)
     knots = trajectory.knots()
     t_end = max([cfg.simulation.duration, *knots]) if cfg.trajectory.kind in (
         "paper", "waypoints", "csv") else cfg.simulation.duration
     times = np.union1d(np.linspace(0.0, t_end, samples), knots)
-    ref = np.zeros((4, arm.n_joints))
-    for t in times:
-        q = trajectory.evaluate(float(t), ref)[0]
-        d.qpos[:] = m.qpos0
-        d.qpos[arm.qpos_adr] = q
-        mujoco.mj_fwdPosition(m, d)
-        y = arm.y(d)
-        bad = (y < -1e-9) | (y > arm.stroke + 1e-9)
-        if np.any(bad):
-            i = int(np.argmax(bad))
-            tr = cfg.trajectory
-            where = (f"joint 1 at {q[0]:.4g} rad (between trajectory.q_start = {tr.q_start} "
-                     f"and trajectory.q_end = {tr.q_end} rad)" if tr.kind == "paper" else
-                     f"the reference (trajectory.kind = {tr.kind!r}) at t = {t:.4g} s, q = "
-                     f"{np.array2string(q, precision=4)}")
-            raise ConfigError(
-                f"the reference trajectory leaves the stroke: {where} puts "
-                f"{arm.cylinder_names[i]} at y = {y[i]:.4f} m, outside its stroke "
-                f"[0, {arm.stroke[i]:g}] m")
+    q = trajectory.evaluate_many(times)[:, 0]
+    y = cylinder_kinematics(arm, q).y
+    bad = (y < -1e-9) | (y > arm.stroke + 1e-9)
+    if np.any(bad):
+        k = int(np.argmax(np.any(bad, axis=1)))  # the first sample out of the stroke
+        i = int(np.argmax(bad[k]))
+        t, qk, tr = times[k], q[k], cfg.trajectory
+        where = (f"joint 1 at {qk[0]:.4g} rad (between trajectory.q_start = {tr.q_start} "
+                 f"and trajectory.q_end = {tr.q_end} rad)" if tr.kind == "paper" else
+                 f"the reference (trajectory.kind = {tr.kind!r}) at t = {t:.4g} s, q = "
+                 f"{np.array2string(qk, precision=4)}")
+        raise ConfigError(
+            f"the reference trajectory leaves the stroke: {where} puts "
+            f"{arm.cylinder_names[i]} at y = {y[k, i]:.4f} m, outside its stroke "
+            f"[0, {arm.stroke[i]:g}] m")
 
 
 def build_spec(cfg: Config) -> mujoco.MjSpec:
@@ -366,6 +365,114 @@ def _compile(spec: mujoco.MjSpec) -> mujoco.MjModel:
         return spec.compile()
     except Exception as e:
         raise ConfigError(f"the configured arm does not compile in MuJoCo: {e}") from None
+
+
+# ------------------------------------------------ the model as kernels see it
+class ModelRecord(NamedTuple):
+    """An arm's MuJoCo model as compiled kernels evaluate it: struct addresses
+    (:mod:`hydrocascade._mjc`), views of its MjData, the indices of its joints and
+    cylinders, and work arrays (``rne``, ``M``, ``J``: mj_rne's result, the dense inertia
+    and J-bar; ``lu``: the scratch of the controller's solve)."""
+
+    fns: np.ndarray
+    m: int
+    d: int
+    qpos: np.ndarray
+    qvel: np.ndarray
+    act_len: np.ndarray
+    moment: np.ndarray
+    rownnz: np.ndarray
+    rowadr: np.ndarray
+    colind: np.ndarray
+    qadr: np.ndarray
+    dadr: np.ndarray
+    ids: np.ndarray
+    l_min: np.ndarray
+    rne: np.ndarray
+    M: np.ndarray
+    J: np.ndarray
+    lu: np.ndarray
+
+
+def model_record(arm: ArmModel, d: mujoco.MjData) -> ModelRecord:
+    """The :class:`ModelRecord` of ``arm`` with its data ``d`` (which it views)."""
+    nv = arm.model.nv
+    return ModelRecord(FNS, arm.model._address, d._address, d.qpos, d.qvel, d.actuator_length,
+                       d.actuator_moment, d.moment_rownnz, d.moment_rowadr, d.moment_colind,
+                       arm.qpos_adr, arm.dof_adr, arm.actuator_ids, arm.l_min, np.zeros(nv),
+                       np.zeros((nv, nv)), np.zeros((arm.n_cylinders, arm.n_joints)),
+                       np.zeros((arm.n_joints, arm.n_joints + 1)))
+
+
+@jit_inline
+def pose_at(rec, q):
+    """The arm of ``rec`` (a :class:`ModelRecord`) at joint positions q (rad or m; its other
+    coordinates as they are): MuJoCo's position stages that y and J-bar depend on
+    (kinematics, centres of mass, tendons, transmissions), not camlight, collision,
+    constraints or the inertia."""
+    for j in range(q.shape[0]):
+        rec.qpos[rec.qadr[j]] = q[j]
+    call_md(rec.fns[F_KINEMATICS], rec.m, rec.d)
+    call_md(rec.fns[F_COMPOS], rec.m, rec.d)
+    call_md(rec.fns[F_TENDON], rec.m, rec.d)
+    call_md(rec.fns[F_TRANSMISSION], rec.m, rec.d)
+
+
+@jit_inline
+def cylinder_rows(rec, qdot, J, y, ydot):
+    """After :func:`pose_at`: each cylinder r's row of J-bar = dy/dq (m/rad, the dense row
+    of the sparse actuator moment) into ``J[r]``, its stroke y = actuator_length - l_min (m)
+    and ydot = J-bar qdot (m/s) at joint velocities ``qdot``."""
+    nj = J.shape[1]
+    for r in range(J.shape[0]):
+        a = rec.ids[r]
+        for j in range(nj):
+            J[r, j] = 0.0
+        v_sum = 0.0
+        for k in range(rec.rowadr[a], rec.rowadr[a] + rec.rownnz[a]):
+            v = 0.0
+            for j in range(nj):
+                if rec.colind[k] == rec.dadr[j]:
+                    J[r, j] = rec.moment[k]
+                    v = qdot[j]
+            v_sum += rec.moment[k] * v
+        y[r] = rec.act_len[a] - rec.l_min[r]
+        ydot[r] = v_sum
+
+
+@jit_hot
+def _cylinders_along(rec, qpos0, q, qdot, J, y, ydot):
+    """:func:`pose_at` and :func:`cylinder_rows` at each row k of q and qdot (the other
+    coordinates at qpos0), into J[k], y[k], ydot[k]."""
+    for k in range(q.shape[0]):
+        for i in range(qpos0.shape[0]):
+            rec.qpos[i] = qpos0[i]
+        pose_at(rec, q[k])
+        cylinder_rows(rec, qdot[k], J[k], y[k], ydot[k])
+
+
+@dataclass(frozen=True)
+class CylinderKinematics:
+    """The cylinders of an arm at K poses: stroke ``y`` (K, n_cyl) in m, ``jbar`` = dy/dq
+    (K, n_cyl, n_joints) in m/rad, piston speed ``ydot`` = J-bar qdot (K, n_cyl) in m/s."""
+
+    y: np.ndarray
+    jbar: np.ndarray
+    ydot: np.ndarray
+
+
+def cylinder_kinematics(arm: ArmModel, q, qdot=None) -> CylinderKinematics:
+    """y, J-bar and ydot of every cylinder at each row of ``q`` (K, n_joints) and ``qdot``
+    (default zero), the arm's other coordinates at qpos0: :meth:`ArmModel.y` and
+    :meth:`ArmModel.jbar` at K poses in one compiled call (about 1 us a pose)."""
+    q = np.ascontiguousarray(q, dtype=float).reshape(-1, arm.n_joints)
+    qdot = (np.zeros_like(q) if qdot is None else
+            np.ascontiguousarray(qdot, dtype=float).reshape(q.shape))
+    n, nc = q.shape[0], arm.n_cylinders
+    J, y, ydot = np.zeros((n, nc, arm.n_joints)), np.zeros((n, nc)), np.zeros((n, nc))
+    d = mujoco.MjData(arm.model)
+    _cylinders_along(model_record(arm, d), arm.model.qpos0.copy(), q, qdot, J, y, ydot)
+    return CylinderKinematics(y, J, ydot)
 
 
 # ------------------------------------------------------- rigid-body dynamics

@@ -64,6 +64,13 @@ class Reference:
         reference_at_kernel(float(t), self.params, out)
         return out
 
+    def evaluate_many(self, times) -> np.ndarray:
+        """(K, 4, n_joints): :meth:`evaluate` at each of ``times`` (s), in one compiled call."""
+        times = np.ascontiguousarray(times, dtype=float)
+        out = np.zeros((times.shape[0], 4, self.n_joints))
+        reference_along(times, self.params, out)
+        return out
+
     def joint1(self, t: float) -> tuple[float, float, float, float]:
         """(q, qdot, qddot, qdddot) of joint 1 at time t."""
         r = self.evaluate(t)
@@ -336,6 +343,14 @@ _cylinder_stroke_reference = jit_hot(_cylinder_stroke_reference)
 cylinder_joint1_kernel = jit_hot(cylinder_joint1)
 _waypoints_at_k = jit_hot(_waypoints_at)
 reference_at_kernel = jit_hot(reference_at)
+
+
+@jit_hot
+def reference_along(times, p, out):
+    """:func:`reference_at` at each of ``times`` (s): ``out[k]`` its (4, n) rows at
+    ``times[k]``, ``out`` (K, 4, n)."""
+    for k in range(times.shape[0]):
+        reference_at_kernel(times[k], p, out[k])
 
 
 def pin_length(a: float, b: float, phi: float) -> float:

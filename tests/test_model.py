@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hydrocascade.config import ConfigError, load_config
-from hydrocascade.model import Dynamics, build_model
+from hydrocascade.model import Dynamics, build_model, cylinder_kinematics
 
 
 def law_of_cosines(a, b, angle):
@@ -37,6 +37,49 @@ def test_cylinder_strokes_and_moment_arms_equal_the_law_of_cosines(free_arm):
             np.testing.assert_allclose(J, [[dl1, 0.0], [0.0, dl2]], atol=1e-12)
             # dy/dt = J-bar qdot (MuJoCo's actuator velocity)
             np.testing.assert_allclose(dyn.ydot(), J @ [0.3, -0.2], atol=1e-12)
+
+
+def test_cylinder_kinematics_at_many_poses_equal_the_law_of_cosines(free_arm):
+    """The compiled sweep over K poses (one call) against the mount geometry."""
+    cfg, arm = free_arm
+    m1, m2 = cfg.arm.mount1, cfg.arm.mount2
+    q = np.array([[q1, q2] for q1 in np.linspace(-0.25, 1.1, 7)
+                  for q2 in np.linspace(-0.7, 1.15, 7)])
+    qdot = np.tile([0.3, -0.2], (q.shape[0], 1))
+    kin = cylinder_kinematics(arm, q, qdot)
+    assert kin.y.shape == (49, 2) and kin.jbar.shape == (49, 2, 2)
+    for k, (q1, q2) in enumerate(q):
+        l1, dl1 = law_of_cosines(m1.base_distance, m1.eye_distance, q1 - m1.base_angle)
+        l2, dl2 = law_of_cosines(m2.a, m2.b, q2 + m2.offset)
+        np.testing.assert_allclose(kin.y[k], [l1 - m1.l_min, l2 - m2.l_min], atol=1e-12)
+        np.testing.assert_allclose(kin.jbar[k], [[dl1, 0.0], [0.0, dl2]], atol=1e-12)
+        np.testing.assert_allclose(kin.ydot[k], [0.3 * dl1, -0.2 * dl2], atol=1e-12)
+
+
+@pytest.mark.parametrize("rig", ["paper", "paper-2dof", "excavator", "single-cylinder"])
+def test_cylinder_kinematics_equal_mujocos_full_position_stage(rig):
+    """On every bundled rig, bit for bit what mj_fwdPosition / mj_fwdVelocity and the
+    model's accessors give pose by pose (the sweep runs only the stages y and J-bar need)."""
+    import json
+
+    arm = build_model(load_config(overrides=[f"rig={json.dumps(rig)}"]))
+    rng = np.random.default_rng(3)
+    lo, hi = arm.model.jnt_range[:, 0], arm.model.jnt_range[:, 1]
+    jid = [int(np.flatnonzero(arm.model.jnt_qposadr == a)[0]) for a in arm.qpos_adr]
+    q = rng.uniform(lo[jid], hi[jid], size=(20, arm.n_joints))
+    qdot = rng.normal(size=q.shape)
+    kin = cylinder_kinematics(arm, q, qdot)
+    d = mujoco.MjData(arm.model)
+    for k in range(q.shape[0]):
+        d.qpos[:] = arm.model.qpos0
+        d.qpos[arm.qpos_adr] = q[k]
+        d.qvel[:] = 0.0
+        d.qvel[arm.dof_adr] = qdot[k]
+        mujoco.mj_fwdPosition(arm.model, d)
+        mujoco.mj_fwdVelocity(arm.model, d)
+        np.testing.assert_array_equal(kin.y[k], arm.y(d))
+        np.testing.assert_array_equal(kin.jbar[k], arm.jbar(d))
+        np.testing.assert_allclose(kin.ydot[k], arm.ydot(d), rtol=1e-14, atol=1e-15)
 
 
 def test_rig_md_numbers():

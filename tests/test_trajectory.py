@@ -3,8 +3,13 @@
 import numpy as np
 import pytest
 
-from hydrocascade.config import TrajectoryConfig
-from hydrocascade.trajectory import PaperTrajectory, paper_polynomial_as_printed, septic
+from hydrocascade.config import TrajectoryConfig, load_config
+from hydrocascade.trajectory import (
+    PaperTrajectory,
+    make_trajectory,
+    paper_polynomial_as_printed,
+    septic,
+)
 
 
 @pytest.fixture
@@ -82,3 +87,16 @@ def test_pin_length_is_the_mount_geometry_everywhere():
         y = pin_length(a, b, q - m1.base_angle) - m1.l_min
         assert dyn.y()[0] == pytest.approx(y, abs=1e-12)  # MuJoCo's tendon length
         assert traj.y_of_q(q) == y_of_q(cfg, q) == y  # the same expression, bit for bit
+
+
+def test_evaluate_many_is_evaluate_at_each_time():
+    """The reference at many times in one compiled call, for every kind of reference."""
+    for over in ([], ["trajectory.kind=\"cylinder_sine\""],
+                 ["trajectory.kind=\"cylinder_velocity\""]):
+        cfg = load_config(overrides=over)
+        traj = make_trajectory(cfg, 2)
+        times = np.linspace(-1.0, 30.0, 97)
+        many = traj.evaluate_many(times)
+        assert many.shape == (97, 4, 2)
+        for k, t in enumerate(times):
+            np.testing.assert_array_equal(many[k], traj.evaluate(t))
