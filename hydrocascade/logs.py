@@ -34,15 +34,18 @@ from __future__ import annotations
 
 import io
 import os
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import orjson
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 
 __all__ = ["RunLog", "load_run", "METADATA_NAME", "STATUS_NAME"]
 
@@ -154,18 +157,92 @@ def load_run(path: str | os.PathLike, topics: list[str] | None = None) -> RunLog
 # -- reading -------------------------------------------------------------------
 
 class _Collected:
-    def __init__(self) -> None:
+    """What a log holds, as read: its schemas, channels, the kept messages (log times and
+    payloads per channel), metadata and attachments. ``wanted``: the topics to keep (None:
+    every JSON topic)."""
+
+    def __init__(self, wanted: set[str] | None = None) -> None:
+        self.wanted = wanted
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.messages: dict[int, tuple[list[int], list[bytes]]] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: dict[str, bytes] = {}
-        self.summary_ok = False
+
+    def add_channel(self, ch: Channel) -> None:
+        self.channels[ch.id] = ch
+        if ch.message_encoding == "json" and (self.wanted is None or ch.topic in self.wanted):
+            self.messages.setdefault(ch.id, ([], []))
 
     def add_message(self, msg: Message) -> None:
-        times, payloads = self.messages.setdefault(msg.channel_id, ([], []))
-        times.append(msg.log_time)
-        payloads.append(msg.data)
+        kept = self.messages.get(msg.channel_id)  # a channel of a kept topic, seen before
+        if kept is not None:
+            kept[0].append(msg.log_time)
+            kept[1].append(msg.data)
+
+    def add_chunk(self, chunk: Chunk) -> None:
+        """The records of ``chunk`` (decompressed and CRC checked by mcap's
+        ``get_chunk_data_stream``), all or none: a chunk that cannot be read (cut short,
+        corrupt) raises and adds nothing.
+
+        mcap's ``breakup_chunk`` reads each field of each message through a stream object
+        (a 24 s run's log holds about 74 000 records); here a message's fixed-size head is
+        unpacked in place, a tenth of the cost, and the other records (a chunk's few
+        schemas and channels) are read by mcap's own record classes."""
+        stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+        data = stream.read(size) if size else b""
+        kept = self.messages
+        before = {cid: len(times) for cid, (times, _) in kept.items()}
+        new_channels, new_schemas = [], []
+        try:
+            self._parse_chunk(data, size, new_channels, new_schemas)
+        except BaseException:
+            for cid in list(kept):
+                if cid not in before:
+                    del kept[cid]
+                else:
+                    del kept[cid][0][before[cid]:], kept[cid][1][before[cid]:]
+            for cid in new_channels:
+                self.channels.pop(cid, None)
+            for sid in new_schemas:
+                self.schemas.pop(sid, None)
+            raise
+
+    def _parse_chunk(self, data: bytes, size: int, new_channels: list, new_schemas: list):
+        record, head, kept = _RECORD.unpack_from, _MESSAGE_HEAD.unpack_from, self.messages
+        pos = 0
+        while pos < size:
+            if pos + _RECORD.size > size:
+                raise ValueError("a chunk record cut short")
+            op, length = record(data, pos)
+            start = pos + _RECORD.size
+            pos = start + length
+            if pos > size:
+                raise ValueError("a chunk record cut short")
+            if op == _OP_MESSAGE:
+                channel_id, _sequence, log_time, _publish_time = head(data, start)
+                entry = kept.get(channel_id)
+                if entry is not None:
+                    entry[0].append(log_time)
+                    entry[1].append(data[start + _MESSAGE_HEAD.size:pos])
+            elif op == _OP_CHANNEL:
+                ch = Channel.read(ReadDataStream(io.BytesIO(data[start:pos])))
+                if ch.id not in self.channels:
+                    new_channels.append(ch.id)
+                self.add_channel(ch)
+            elif op == _OP_SCHEMA:
+                sc = Schema.read(ReadDataStream(io.BytesIO(data[start:pos])))
+                if sc.id not in self.schemas:
+                    new_schemas.append(sc.id)
+                self.schemas[sc.id] = sc
+
+
+#: a record's opcode and length (MCAP: uint8, uint64, little-endian); a message's head:
+#: channel id, sequence, log time, publish time (uint16, uint32, uint64, uint64), its data
+#: the rest of the record
+_RECORD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+_OP_MESSAGE, _OP_CHANNEL, _OP_SCHEMA = int(Opcode.MESSAGE), int(Opcode.CHANNEL), int(Opcode.SCHEMA)
 
 
 def _check_start(path: Path, f) -> None:
@@ -207,23 +284,27 @@ def _read_with_summary(f: io.BufferedReader, wanted: set[str] | None) -> _Collec
     summary = reader.get_summary()
     if summary is None:
         raise ValueError("no summary section")
-    out = _Collected()
-    out.summary_ok = True
+    out = _Collected(wanted)
     out.schemas = dict(summary.schemas)
-    out.channels = dict(summary.channels)
+    for ch in summary.channels.values():
+        out.add_channel(ch)
     for m in reader.iter_metadata():
         out.metadata[m.name] = dict(m.metadata)
     for a in reader.iter_attachments():
         out.attachments[a.name] = bytes(a.data)
-    json_topics = [ch.topic for ch in out.channels.values() if ch.message_encoding == "json"]
-    topics = json_topics if wanted is None else [t for t in json_topics if t in wanted]
-    for _schema, _channel, msg in reader.iter_messages(topics=topics, log_time_order=False):
-        out.add_message(msg)
+    if not summary.chunk_indexes:
+        raise ValueError("no chunk index")  # unchunked: read linearly
+    kept = set(out.messages)
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        if ci.message_index_offsets and kept.isdisjoint(ci.message_index_offsets):
+            continue  # indexed, and none of the kept channels in it
+        f.seek(ci.chunk_start_offset + _RECORD.size)
+        out.add_chunk(Chunk.read(ReadDataStream(f)))
     return out
 
 
 def _read_stream(f: io.BufferedReader, size: int, wanted: set[str] | None) -> _Collected:
-    out = _Collected()
+    out = _Collected(wanted)
     reader = StreamReader(f, emit_chunks=True, record_size_limit=max(size, 1))
     records = reader.records
     try:
@@ -232,12 +313,6 @@ def _read_stream(f: io.BufferedReader, size: int, wanted: set[str] | None) -> _C
         raise ValueError(f"{f.name} is an MCAP log cut short after {size} bytes, within its "
                          "header record") from exc
     del first  # the Header
-
-    def keep(msg: Message) -> bool:
-        ch = out.channels.get(msg.channel_id)
-        if ch is None or ch.message_encoding != "json":
-            return False
-        return wanted is None or ch.topic in wanted
 
     while True:
         try:
@@ -248,22 +323,13 @@ def _read_stream(f: io.BufferedReader, size: int, wanted: set[str] | None) -> _C
             break
         if isinstance(rec, Chunk):
             try:
-                inner = breakup_chunk(rec, validate_crc=True)
+                out.add_chunk(rec)
             except Exception:  # noqa: BLE001 - the partial last chunk
                 break
-            for r in inner:
-                if isinstance(r, Message):
-                    if keep(r):
-                        out.add_message(r)
-                elif isinstance(r, Channel):
-                    out.channels[r.id] = r
-                elif isinstance(r, Schema):
-                    out.schemas[r.id] = r
         elif isinstance(rec, Message):  # unchunked files
-            if keep(rec):
-                out.add_message(rec)
+            out.add_message(rec)
         elif isinstance(rec, Channel):
-            out.channels[rec.id] = rec
+            out.add_channel(rec)
         elif isinstance(rec, Schema):
             out.schemas[rec.id] = rec
         elif isinstance(rec, Metadata):
@@ -314,7 +380,7 @@ def _assemble(path: Path, c: _Collected, wanted: set[str] | None = None) -> RunL
         if ch.message_encoding != "json":
             continue
         t = np.asarray(times, dtype=np.int64)
-        docs = [orjson.loads(p) for p in payloads]
+        docs = orjson.loads(b"[" + b",".join(payloads) + b"]")  # one call for all of them
         if t.size > 1 and np.any(np.diff(t) < 0):
             order = np.argsort(t, kind="stable")
             t = t[order]
