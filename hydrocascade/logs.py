@@ -33,6 +33,7 @@ every channel and field.
 from __future__ import annotations
 
 import io
+import itertools
 import os
 import struct
 from dataclasses import dataclass, field
@@ -360,6 +361,19 @@ def _decode_metadata(record: dict[str, str]) -> dict[str, Any]:
 def _field_array(values: list, n_hint: int | None) -> np.ndarray:
     if not values:
         return np.empty((0,) if not n_hint else (0, n_hint), dtype=np.float64)
+    # numbers, or lists of numbers of one length: read straight into the array, half the
+    # time np.array takes over a list of lists
+    n = len(values)
+    try:
+        if isinstance(values[0], list):
+            k = len(values[0])
+            if set(map(len, values)) == {k}:
+                flat = itertools.chain.from_iterable(values)
+                return np.fromiter(flat, dtype=np.float64, count=n * k).reshape(n, k)
+        else:
+            return np.fromiter(values, dtype=np.float64, count=n)
+    except (TypeError, ValueError):  # a null, a ragged or mixed field: as np.array reads it
+        pass
     # None (JSON null, a non-finite value) becomes NaN
     return np.array(values, dtype=np.float64)
 

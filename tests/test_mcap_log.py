@@ -530,3 +530,80 @@ def test_no_stray_files(tmp_path):
     info = synth.make_info()
     _write(d / "run.mcap", synth.make_blocks(info, duration=0.1), info)
     assert sorted(p.name for p in d.iterdir()) == ["run.mcap"]
+
+
+@pytest.mark.parametrize("layout", ["chunked", "unindexed", "uncompressed", "unchunked"])
+def test_loader_reads_files_of_another_writer_as_plain_mcap_does(tmp_path, layout):
+    """A log written by the plain mcap writer (chunk sizes, compression and indexes other than
+    the project's; a topic and a protobuf channel left out of the arrays) gives what mcap's
+    own reader decodes, message by message."""
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    from hydrocascade.logs import load_run
+
+    path = tmp_path / "other.mcap"
+    rng = np.random.default_rng(7)
+    rows = [{"q": [float(a), float(b)], "p": float(c)} for a, b, c in rng.normal(size=(500, 3))]
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=2000, use_chunking=layout != "unchunked",
+                   compression=(CompressionType.NONE if layout == "uncompressed"
+                                else CompressionType.ZSTD),
+                   index_types=IndexType.NONE if layout == "unindexed" else IndexType.ALL)
+        w.start()
+        schema = w.register_schema("state", "jsonschema", json.dumps(
+            {"type": "object", "properties": {"q": {"type": "array", "maxItems": 2},
+                                              "p": {"type": "number"}}}).encode())
+        a = w.register_channel("/a", "json", schema)
+        b = w.register_channel("/b", "json", schema)
+        pb = w.register_channel("/scene", "protobuf", w.register_schema("x", "protobuf", b""))
+        for k, row in enumerate(rows):
+            t = 1000 * k
+            w.add_message(a, t, json.dumps(row).encode(), t)
+            w.add_message(pb, t, b"\x00\x01", t)
+            w.add_message(b, t, json.dumps({"q": row["q"][::-1], "p": -row["p"]}).encode(), t)
+        w.finish()
+    with open(path, "rb") as f:
+        plain = {}
+        for _s, ch, msg, doc in make_reader(f, decoder_factories=[JsonDecoderFactory()]
+                                            ).iter_decoded_messages(topics=["/a", "/b"]):
+            plain.setdefault(ch.topic, []).append((msg.log_time, doc))
+    log = load_run(path)
+    assert sorted(log.topics) == ["/a", "/b"] and log.other_topics == {"/scene": "x"}
+    for topic, got in plain.items():
+        assert np.array_equal(log.time_ns, [t for t, _ in got])
+        assert np.array_equal(log.topics[topic]["q"], [d["q"] for _, d in got])
+        assert np.array_equal(log.topics[topic]["p"], [d["p"] for _, d in got])
+    assert list(load_run(path, topics=["/b"]).topics) == ["/b"]
+
+
+def test_a_chunk_that_cannot_be_read_adds_nothing(run):
+    """A chunk cut inside a record, behind a valid CRC, raises and leaves what was read
+    before it as it was (the reader keeps every complete chunk of a cut file and none of
+    a broken one)."""
+    import zlib
+
+    from mcap.records import Chunk
+
+    from hydrocascade.logs import _Collected, _read_records
+
+    whole = _read_records(run["path"], None)
+    ch = next(c for c in whole.channels.values() if c.topic == "/arm/state")
+    records = bytearray()  # a whole message record, then one whose payload is cut
+    payload = b'{"q": [0.1, 0.2]}'
+    head = ch.id.to_bytes(2, "little") + (0).to_bytes(4, "little") + (5).to_bytes(8, "little") * 2
+    records += bytes([0x05]) + (len(head) + len(payload)).to_bytes(8, "little") + head + payload
+    records += bytes([0x05]) + (len(head) + 40).to_bytes(8, "little") + head + payload
+    chunk = Chunk(compression="", data=bytes(records), message_end_time=5, message_start_time=5,
+                  uncompressed_crc=zlib.crc32(records), uncompressed_size=len(records))
+    out = _Collected()
+    out.add_channel(ch)
+    out.messages[ch.id][0].append(1)
+    out.messages[ch.id][1].append(b"{}")
+    with pytest.raises(ValueError, match="cut short"):
+        out.add_chunk(chunk)
+    assert out.messages[ch.id] == ([1], [b"{}"])
+    # the same records whole: both messages read
+    good = bytes(records[:len(records) - (9 + len(head) + len(payload))]) * 2
+    out.add_chunk(Chunk(compression="", data=good, message_end_time=5, message_start_time=5,
+                        uncompressed_crc=zlib.crc32(good), uncompressed_size=len(good)))
+    assert out.messages[ch.id] == ([1, 5, 5], [b"{}", payload, payload])
