@@ -51,7 +51,7 @@ from pathlib import Path
 from .config import Config, to_toml
 
 __all__ = ["run_many", "run_one", "process_pool", "default_context", "start_beside",
-           "compiling_beside", "Beside"]
+           "compiling_beside", "Beside", "call_forked", "Forked"]
 
 #: how long a worker waits for the kernels before it goes on and compiles them itself (s)
 WARM_UP_TIMEOUT = 600.0
@@ -166,6 +166,39 @@ def compiling_beside(configs, logs: bool = True, mp_context=None):
         yield beside
     finally:
         beside.stop()
+
+
+class Forked:
+    """A call running in a forked copy of this process (:func:`call_forked`)."""
+
+    def __init__(self, proc):
+        self.proc = proc
+
+    def wait(self) -> bool:
+        """Wait for it; whether it returned (False: it raised, or was ended)."""
+        self.proc.join()
+        return self.proc.exitcode == 0
+
+    def stop(self) -> None:
+        """End it if it still runs (nothing once it has been waited for)."""
+        if self.proc.is_alive():
+            self.proc.terminate()
+        self.proc.join()
+
+
+def call_forked(fn: Callable, *args) -> Forked | None:
+    """``fn(*args)`` beside this process, in a forked copy of it, where that is safe (Linux,
+    no other thread in this process: :func:`default_context`) and there is a second core;
+    None elsewhere (call it here then). The copy starts with this process's memory as it
+    is (nothing is pickled, nothing imported again); what ``fn`` returns is lost, so it
+    works by the files it writes. Its error, if any, goes to stderr and
+    :meth:`Forked.wait` says False."""
+    if (os.cpu_count() or 1) < 2 or not _fork_is_safe():
+        return None
+    p = mp.get_context("fork").Process(target=fn, args=args, name="hydrocascade-forked",
+                                       daemon=True)
+    p.start()
+    return Forked(p)
 
 
 def _warm_beside(todo: list, logs: bool) -> None:

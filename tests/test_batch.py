@@ -54,3 +54,43 @@ def test_run_many_errors(tmp_path):
     out = run_many(bad, [tmp_path / "taken"], jobs=1, errors="return")
     assert out[0]["status"] == "error" and "already holds a run" in out[0]["reason"]
     assert run_many([], None) == []
+
+
+def _write_pid(path):
+    import os
+    from pathlib import Path
+
+    Path(path).write_text(str(os.getpid()))
+
+
+def _fail(path):
+    raise RuntimeError(f"nothing written to {path}")
+
+
+def test_call_forked_runs_beside_and_says_whether_it_returned(tmp_path):
+    """A call in a forked copy (where fork is safe, two cores): it writes from another
+    process, wait() says True; a call that raises says False; with another thread in this
+    process there is no fork (None: call it here)."""
+    import os
+    import sys
+    import threading
+
+    from hydrocascade.batch import call_forked
+
+    if not sys.platform.startswith("linux") or (os.cpu_count() or 1) < 2:
+        pytest.skip("forks only on Linux with two cores")
+    path = tmp_path / "pid"
+    f = call_forked(_write_pid, path)
+    assert f is not None and f.wait()
+    assert int(path.read_text()) != os.getpid()
+    bad = call_forked(_fail, tmp_path / "x")
+    assert bad is not None and not bad.wait()
+    bad.stop()  # nothing left to end
+    stop = threading.Event()
+    th = threading.Thread(target=stop.wait)
+    th.start()
+    try:
+        assert call_forked(_write_pid, path) is None
+    finally:
+        stop.set()
+        th.join()

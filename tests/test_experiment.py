@@ -18,8 +18,12 @@ REDUCED = ["simulation.duration=4", "trajectory.t_move=1", "trajectory.t_hold=2"
 
 @pytest.fixture(scope="module")
 def experiment(tmp_path_factory):
+    """The reduced experiment in this process, every figure drawn here (no forked copy:
+    ``test_the_stability_figure_drawn_beside_is_the_same`` runs the other way)."""
     out = tmp_path_factory.mktemp("paper") / "exp"
-    code = run_paper_experiment(out, REDUCED, force=False)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("hydrocascade.batch.call_forked", lambda *a, **k: None)
+        code = run_paper_experiment(out, REDUCED, force=False)
     return code, out
 
 
@@ -87,3 +91,21 @@ def test_refuses_to_overwrite_and_rejects_bad_input(experiment, tmp_path, capsys
                  "controller.gains.K_D=-1"]) == 2
     assert "K_D" in capsys.readouterr().err
     assert not fresh.exists()
+
+
+def test_the_stability_figure_drawn_beside_is_the_same(experiment, tmp_path):
+    """The command (one thread: the stability figure drawn by a forked copy while the
+    paper's figures are drawn here, on a machine with two cores) writes the same PNG files,
+    byte for byte, as the experiment drawn in one process."""
+    import subprocess
+    import sys
+
+    code, out = experiment
+    cmd = [sys.executable, "-m", "hydrocascade", "experiment", "paper", "--out",
+           str(tmp_path / "exp")] + [a for o in REDUCED for a in ("--set", o)]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    doc = json.loads((tmp_path / "exp" / "comparison.json").read_text())
+    assert doc["stability_figure"] == "stability_monitor.png"
+    for name in [*PAPER_FIGURES, "stability_monitor.png"]:
+        assert (tmp_path / "exp" / name).read_bytes() == (out / name).read_bytes(), name

@@ -254,7 +254,7 @@ def run_paper_experiment(out: Path | None, overrides: list[str] | None = None,
     diverged (the comparison and figures are still written from what was logged);
     130 if interrupted.
     """
-    from ..figures import PAPER_FIGURES, paper_figures, stability_figures
+    from ..figures import PAPER_FIGURES, STABILITY_FIGURE, paper_figures, stability_figures
     from ..report import analyze_log, load_log, run_config
     from ..stability import format_report
 
@@ -269,7 +269,7 @@ def run_paper_experiment(out: Path | None, overrides: list[str] | None = None,
             n += 1
     out = Path(out)
     _check_out(out, force)
-    from ..batch import compiling_beside
+    from ..batch import call_forked, compiling_beside
     from ..sim import Simulation
 
     parallel = parallel and (os.cpu_count() or 1) >= 2
@@ -316,15 +316,25 @@ def run_paper_experiment(out: Path | None, overrides: list[str] | None = None,
            "comparison": comp, "metrics": metrics,
            "wall_time": {"runs": t_runs, "parallel": parallel}}
     n = len(logs["with_compensation"])
-    figs = paper_figures(logs["with_compensation"], logs["without_compensation"], cfg_with, out,
-                         stride=max(1, n // 4000))
-    doc["figures"] = [p.name for p in figs]
-    # the stability monitor of both runs (docs/stability.md): per-phase reports and a figure
+    # the stability monitor of both runs (docs/stability.md): per-phase reports and a
+    # figure, drawn on the second core while this process draws the paper's figures
     stab = {name: analysed[name].get("stability") for name in VARIANTS}
     doc["stability"] = stab
-    if all(stab.values()):
-        doc["stability_figure"] = stability_figures(
-            [(name.replace("_", " "), logs[name]) for name in VARIANTS], cfg_with, out).name
+    monitor = [(name.replace("_", " "), logs[name]) for name in VARIANTS]
+    beside = call_forked(stability_figures, monitor, cfg_with, out) if all(
+        stab.values()) else None
+    try:
+        figs = paper_figures(logs["with_compensation"], logs["without_compensation"],
+                             cfg_with, out, stride=max(1, n // 4000))
+        doc["figures"] = [p.name for p in figs]
+        if all(stab.values()):
+            if beside is not None and beside.wait():
+                doc["stability_figure"] = STABILITY_FIGURE
+            else:  # no second core, or the copy failed (its error, if any, again here)
+                doc["stability_figure"] = stability_figures(monitor, cfg_with, out).name
+    finally:
+        if beside is not None:
+            beside.stop()
     doc["wall_time"]["total"] = time.perf_counter() - wall0
     (out / "comparison.md").write_text(md, encoding="utf-8")
     (out / "comparison.json").write_text(json.dumps(json_safe(doc), indent=2) + "\n",
