@@ -759,6 +759,7 @@ def warm_up(configs, limit: int = 4, load: bool = False, logs: bool = True) -> i
     """
     if not jit_enabled():
         return 0
+    from .model import check_reference_in_stroke
     from .sim import Simulation
 
     n = 0
@@ -766,7 +767,11 @@ def warm_up(configs, limit: int = 4, load: bool = False, logs: bool = True) -> i
         if not load and _is_warm(kind, logs):
             continue
         try:
-            sim = _shortened(Simulation(cfg))
+            sim = Simulation(cfg)
+            # its kernels (the reference and the cylinders at many poses), as every run
+            # written to a directory, and the gain note after it, call them
+            check_reference_in_stroke(sim.arm, cfg, sim.trajectory)
+            sim = _shortened(sim)
             if not logs:
                 sim.run([], pipeline=False, block_size=2)
             else:

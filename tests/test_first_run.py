@@ -45,13 +45,17 @@ POOL_SCRIPT = textwrap.dedent('''
 
 
     def worker(toml):
-        """What this worker compiled for its run (a forked worker starts with the counts
-        of its parent)."""
+        """What this worker compiled for its run, written to a run directory with its MCAP
+        log as a pool's runs are (a forked worker starts with the counts of its parent)."""
+        import tempfile
+        from pathlib import Path
+
         from hydrocascade.config import load_config_text
-        from hydrocascade.sim import Simulation
+        from hydrocascade.runner import run_to_directory
 
         before = compiled()
-        Simulation(load_config_text(toml)).run()
+        out = Path(tempfile.mkdtemp(prefix="hc-pool-check-")) / "run"
+        run_to_directory(load_config_text(toml), out, rerun=False, handle_signals=False)
         return {k: n - before.get(k, 0) for k, n in compiled().items()
                 if n > before.get(k, 0)}
 
