@@ -80,8 +80,18 @@ def test_call_forked_runs_beside_and_says_whether_it_returned(tmp_path):
     if not sys.platform.startswith("linux") or (os.cpu_count() or 1) < 2:
         pytest.skip("forks only on Linux with two cores")
     path = tmp_path / "pid"
-    f = call_forked(_write_pid, path)
-    assert f is not None and f.wait()
+    out = tmp_path / "stdout.txt"
+    # what this process had buffered is written once, not twice (multiprocessing flushes the
+    # standard streams before it forks)
+    with open(out, "w") as fh:
+        saved, sys.stdout = sys.stdout, fh
+        try:
+            print("buffered before the fork")
+            f = call_forked(_write_pid, path)
+            assert f is not None and f.wait()
+        finally:
+            sys.stdout = saved
+    assert out.read_text() == "buffered before the fork\n"
     assert int(path.read_text()) != os.getpid()
     bad = call_forked(_fail, tmp_path / "x")
     assert bad is not None and not bad.wait()
