@@ -768,8 +768,8 @@ def warm_up(configs, limit: int = 4, load: bool = False, logs: bool = True) -> i
             continue
         try:
             sim = Simulation(cfg)
-            # its kernels (the reference and the cylinders at many poses), as every run
-            # written to a directory, and the gain note after it, call them
+            # the stroke check of every run written to a directory (run_to_directory), and
+            # its kernels, which the gain note after the run calls too
             check_reference_in_stroke(sim.arm, cfg, sim.trajectory)
             sim = _shortened(sim)
             if not logs:

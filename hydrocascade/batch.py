@@ -51,7 +51,7 @@ from pathlib import Path
 from .config import Config, to_toml
 
 __all__ = ["run_many", "run_one", "process_pool", "default_context", "start_beside",
-           "compiling_beside", "Beside", "call_forked", "Forked"]
+           "compiling_beside", "Beside", "call_forked"]
 
 #: how long a worker waits for the kernels before it goes on and compiles them itself (s)
 WARM_UP_TIMEOUT = 600.0
@@ -112,17 +112,26 @@ def _gated_init(ready, initializer, initargs) -> None:
 
 
 class Beside:
-    """The process of :func:`compiling_beside` (``proc``, None when there is nothing to
-    compile); :meth:`stop` ends it (again: nothing)."""
+    """A process beside this one (``proc``; None when there is none): the compile helper of
+    :func:`start_beside` or a call of :func:`call_forked`. :meth:`wait` waits for it,
+    :meth:`stop` ends it."""
 
     def __init__(self, proc=None):
         self.proc = proc
 
+    def wait(self) -> bool:
+        """Wait for it; whether it returned (False: it raised, was ended, or there is none)."""
+        if self.proc is None:
+            return False
+        self.proc.join()
+        return self.proc.exitcode == 0
+
     def stop(self) -> None:
-        """End the helper once this process's compile is done: by then this process has the
-        kernels it was compiling. numba writes each cache file under a temporary name and
-        renames it, so a helper ended in the middle of one leaves nothing that a later
-        load would read (at most that temporary file)."""
+        """End it if it still runs (again: nothing). The compile helper is ended once this
+        process's compile is done: by then this process has the kernels it was compiling.
+        numba writes each cache file under a temporary name and renames it, so a helper
+        ended in the middle of one leaves nothing that a later load would read (at most
+        that temporary file)."""
         proc, self.proc = self.proc, None
         if proc is None:
             return
@@ -168,37 +177,19 @@ def compiling_beside(configs, logs: bool = True, mp_context=None):
         beside.stop()
 
 
-class Forked:
-    """A call running in a forked copy of this process (:func:`call_forked`)."""
-
-    def __init__(self, proc):
-        self.proc = proc
-
-    def wait(self) -> bool:
-        """Wait for it; whether it returned (False: it raised, or was ended)."""
-        self.proc.join()
-        return self.proc.exitcode == 0
-
-    def stop(self) -> None:
-        """End it if it still runs (nothing once it has been waited for)."""
-        if self.proc.is_alive():
-            self.proc.terminate()
-        self.proc.join()
-
-
-def call_forked(fn: Callable, *args) -> Forked | None:
+def call_forked(fn: Callable, *args) -> Beside | None:
     """``fn(*args)`` beside this process, in a forked copy of it, where that is safe (Linux,
     no other thread in this process: :func:`default_context`) and there is a second core;
     None elsewhere (call it here then). The copy starts with this process's memory as it
     is (nothing is pickled, nothing imported again); what ``fn`` returns is lost, so it
     works by the files it writes. Its error, if any, goes to stderr and
-    :meth:`Forked.wait` says False."""
+    :meth:`Beside.wait` says False."""
     if (os.cpu_count() or 1) < 2 or not _fork_is_safe():
         return None
     p = mp.get_context("fork").Process(target=fn, args=args, name="hydrocascade-forked",
                                        daemon=True)
     p.start()
-    return Forked(p)
+    return Beside(p)
 
 
 def _warm_beside(todo: list, logs: bool) -> None:

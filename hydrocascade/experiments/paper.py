@@ -320,21 +320,21 @@ def run_paper_experiment(out: Path | None, overrides: list[str] | None = None,
     # figure, drawn on the second core while this process draws the paper's figures
     stab = {name: analysed[name].get("stability") for name in VARIANTS}
     doc["stability"] = stab
+    monitored = all(stab.values())
     monitor = [(name.replace("_", " "), logs[name]) for name in VARIANTS]
-    beside = call_forked(stability_figures, monitor, cfg_with, out) if all(
-        stab.values()) else None
+    drawing = call_forked(stability_figures, monitor, cfg_with, out) if monitored else None
     try:
         figs = paper_figures(logs["with_compensation"], logs["without_compensation"],
                              cfg_with, out, stride=max(1, n // 4000))
         doc["figures"] = [p.name for p in figs]
-        if all(stab.values()):
-            if beside is not None and beside.wait():
+        if monitored:
+            if drawing is not None and drawing.wait():
                 doc["stability_figure"] = STABILITY_FIGURE
             else:  # no second core, or the copy failed (its error, if any, again here)
                 doc["stability_figure"] = stability_figures(monitor, cfg_with, out).name
     finally:
-        if beside is not None:
-            beside.stop()
+        if drawing is not None:
+            drawing.stop()
     doc["wall_time"]["total"] = time.perf_counter() - wall0
     (out / "comparison.md").write_text(md, encoding="utf-8")
     (out / "comparison.json").write_text(json.dumps(json_safe(doc), indent=2) + "\n",
